@@ -1,0 +1,42 @@
+"""Atomic writes: a stage's output appears under its final name only when complete."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path):
+    """Yield a temporary path beside ``path``; rename it to ``path`` only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_json(path: str | Path, data) -> None:
+    """Write ``data`` as indented, key-sorted JSON (stable bytes for the same content)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+def read_json(path: str | Path):
+    """Read a JSON file, naming the file and the position on a parse error."""
+    from scanflow.errors import ScanflowError
+
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ScanflowError(path, None, "file not found") from None
+    except json.JSONDecodeError as e:
+        raise ScanflowError(path, f"line {e.lineno} column {e.colno}", f"invalid JSON: {e.msg}") from None

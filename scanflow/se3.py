@@ -1,0 +1,99 @@
+"""SE(3) helpers. A pose ``T_a_b`` maps frame b to frame a: ``p_a = T_a_b @ p_b`` (CONTRACT.md)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+RIGID_TOL = 1e-6
+
+
+def make(R: np.ndarray, t) -> np.ndarray:
+    """4x4 homogeneous matrix from a 3x3 rotation and a translation."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=float)
+    T[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return T
+
+
+def inverse(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform without a general matrix inverse: (R, t) -> (R^T, -R^T t)."""
+    R = T[:3, :3]
+    return make(R.T, -R.T @ T[:3, 3])
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply T to an (N, 3) array."""
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def is_rigid(T: np.ndarray, tol: float = RIGID_TOL) -> bool:
+    """True when T is a finite 4x4 with a proper rotation (R R^T = I, det R = +1) and a last row 0 0 0 1."""
+    T = np.asarray(T, dtype=float)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        return False
+    R = T[:3, :3]
+    return (
+        np.allclose(R @ R.T, np.eye(3), atol=tol)
+        and abs(np.linalg.det(R) - 1.0) < tol
+        and np.allclose(T[3], [0, 0, 0, 1], atol=tol)
+    )
+
+
+def rotation_angle(R: np.ndarray) -> float:
+    """Angle of a rotation matrix in radians, robust near 0 and pi."""
+    return float(Rotation.from_matrix(R).magnitude())
+
+
+def from_quaternion_wxyz(q, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Pose from a unit quaternion (w, x, y, z), the order E57 uses, and a translation."""
+    w, x, y, z = (float(v) for v in q)
+    return make(Rotation.from_quat([x, y, z, w]).as_matrix(), t)
+
+
+def to_quaternion_wxyz(T: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of the rotation of T, with w >= 0."""
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    q = np.array([w, x, y, z])
+    return q if w >= 0 else -q
+
+
+def from_axis_angle(axis, angle_rad: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Pose rotating by ``angle_rad`` about ``axis`` (right hand rule), then translating by t."""
+    axis = np.asarray(axis, dtype=float)
+    axis = axis / np.linalg.norm(axis)
+    return make(Rotation.from_rotvec(axis * angle_rad).as_matrix(), t)
+
+
+def relative_to(T_ref: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """E = inv(T_ref) T: a pose expressed relative to the reference scan (CONTRACT.md, pose errors)."""
+    return inverse(T_ref) @ T
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """Translation distance (m) and rotation angle (rad) between two poses of the same scan."""
+    D = inverse(T_true) @ T_est
+    return float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3])), rotation_angle(D[:3, :3])
+
+
+def mean_rotation_chordal(rotations) -> np.ndarray:
+    """Chordal L2 mean of rotation matrices: the projection of their arithmetic mean onto SO(3)."""
+    M = np.mean(np.asarray(rotations, dtype=float), axis=0)
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def to_rows(T: np.ndarray) -> list[list[float]]:
+    """Row-major nested list (the form of every pose file, CONTRACT.md)."""
+    return [[float(v) for v in row] for row in np.asarray(T, dtype=float)]
+
+
+def from_rows(rows, *, where: str = "pose") -> np.ndarray:
+    """4x4 array from a row-major nested list; raises ValueError naming ``where`` when not rigid."""
+    T = np.asarray(rows, dtype=float)
+    if T.shape == (3, 4):
+        T = np.vstack([T, [0, 0, 0, 1]])
+    if not is_rigid(T, tol=1e-5):
+        raise ValueError(f"{where} is not a rigid 4x4 transform (proper rotation, last row 0 0 0 1)")
+    return T
