@@ -1,0 +1,173 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: scanflow site configuration
+description: >
+  One file per site, config/sites/<site>.yaml, the only configuration a run reads. Results go to
+  results/<site>/. Defaults below are filled in on load; unknown keys are rejected.
+type: object
+additionalProperties: false
+required: [site, raw_dir, days]
+properties:
+  site:
+    $ref: "#/$defs/site"
+  raw_dir:
+    type: string
+    minLength: 1
+    description: >
+      Folder that holds the site's raw files. May start with "$SCANFLOW_DATA/" (the shared real data
+      sets, default ../shared/data beside the checkout); a relative path is taken from the repository
+      root. Every raw file named below is relative to it and must stay inside it.
+  days:
+    type: array
+    minItems: 1
+    description: The campaign's days in acquisition order; the first scan of the first day is the reference scan.
+    items:
+      $ref: "#/$defs/day"
+  stages:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: Parameters of every stage, one section each, named like the stage.
+    properties:
+      import:
+        type: object
+        additionalProperties: false
+        default: {}
+        properties:
+          range_histogram_bins:
+            type: integer
+            minimum: 1
+            maximum: 1000
+            default: 32
+            description: Number of equal bins from 0 to the largest range in the import summary's range histogram.
+
+$defs:
+  id:
+    type: string
+    pattern: "^[A-Za-z0-9][A-Za-z0-9_-]*$"
+    maxLength: 64
+  relative_file:
+    type: string
+    minLength: 1
+    description: A file below raw_dir, given relative to it.
+  instrument:
+    type: object
+    additionalProperties: false
+    required: [model]
+    properties:
+      make: {type: string}
+      model: {type: string}
+      serial: {type: ["string", "null"], default: null, description: Serial number (null when not recorded).}
+      notes: {type: string}
+  site:
+    type: object
+    additionalProperties: false
+    required: [id, name]
+    properties:
+      id:
+        $ref: "#/$defs/id"
+        description: Must equal the config file's name without .yaml; names results/<id>/.
+      name: {type: string, minLength: 1}
+      monument: {type: string, default: ""}
+      location: {type: string, default: "", description: Place, region, country.}
+      crs:
+        type: ["string", "null"]
+        default: null
+        description: Coordinate reference system of the site frame, as "EPSG:<code>" or WKT; null for a local frame.
+      operator: {type: string, default: ""}
+      organisation: {type: string, default: ""}
+      licence: {type: string, default: "", description: Licence of the raw data.}
+      description: {type: string, default: ""}
+      instruments:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: The sensors, named; a scan's `sensor` refers to one of these keys.
+        properties:
+          scanner: {$ref: "#/$defs/instrument"}
+          camera: {$ref: "#/$defs/instrument"}
+          imu: {$ref: "#/$defs/instrument"}
+          wheel_encoders: {$ref: "#/$defs/instrument"}
+          tracking: {$ref: "#/$defs/instrument"}
+  day:
+    type: object
+    additionalProperties: false
+    required: [id, scans]
+    properties:
+      id: {$ref: "#/$defs/id"}
+      date: {type: string, pattern: "^[0-9]{4}-[0-9]{2}-[0-9]{2}$", description: ISO date (YYYY-MM-DD).}
+      conditions: {type: string, default: "", description: Weather, light, anything that affects the data.}
+      scans:
+        type: array
+        minItems: 1
+        items: {$ref: "#/$defs/scan"}
+  scan:
+    type: object
+    additionalProperties: false
+    required: [id, scan]
+    properties:
+      id:
+        $ref: "#/$defs/id"
+        description: The scan id; names every per-scan file and the keys of every pose file.
+      time: {type: string, description: Acquisition time (ISO 8601), where known.}
+      sensor: {type: string, default: scanner, description: Key of site.instruments that took the scan.}
+      scan: {$ref: "#/$defs/scan_source"}
+      pose: {$ref: "#/$defs/pose_source"}
+      prior: {$ref: "#/$defs/pose_given"}
+  scan_source:
+    type: object
+    additionalProperties: false
+    required: [file, driver]
+    description: The raw scan file and the driver that reads it (docs/formats.md).
+    properties:
+      file: {$ref: "#/$defs/relative_file"}
+      driver:
+        enum: [3dtk-uos, 3dtk-uosr, 3dtk-xyz, 3dtk-xyzr, e57, las, ptx, ply, ascii]
+      index:
+        type: integer
+        minimum: 0
+        description: Which scan of a multi-scan file (e57, ptx); default the first.
+      columns:
+        type: array
+        minItems: 3
+        items: {enum: [x, y, z, reflectance, red, green, blue, row, column, time, ignore]}
+        description: ascii only; what each column holds.
+      delimiter: {type: string, minLength: 1, maxLength: 1, description: "ascii only; default: white space."}
+      skip_lines: {type: integer, minimum: 0, description: ascii only; header lines to skip.}
+      scale: {type: number, exclusiveMinimum: 0, description: ascii only; factor from the file's unit to metres.}
+    if: {properties: {driver: {const: ascii}}}
+    then: {required: [columns]}
+  pose_source:
+    type: object
+    additionalProperties: false
+    required: [file, driver]
+    description: A raw pose file giving the scan's prior T_site_scan.
+    properties:
+      file: {$ref: "#/$defs/relative_file"}
+      driver: {enum: [3dtk-pose, 3dtk-frames]}
+  pose_given:
+    type: object
+    additionalProperties: false
+    description: >
+      A prior T_site_scan given in the config (e.g. a turntable angle): either a row-major 4x4 matrix,
+      or a rotation about an axis followed by a translation.
+    oneOf:
+      - required: [matrix]
+      - required: [axis, angle_deg]
+    properties:
+      matrix:
+        type: array
+        minItems: 4
+        maxItems: 4
+        items: {type: array, minItems: 4, maxItems: 4, items: {type: number}}
+      axis:
+        type: array
+        minItems: 3
+        maxItems: 3
+        items: {type: number}
+      angle_deg: {type: number}
+      translation_m:
+        type: array
+        minItems: 3
+        maxItems: 3
+        items: {type: number}
+        description: With axis and angle_deg; default no translation.

@@ -1,0 +1,198 @@
+"""The site config: validated against config/schema/site.schema.yaml before any job runs.
+
+Every problem is reported as one line: ``<config file>: <key path>: <what was expected>``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import yaml
+
+from scanflow.errors import ConfigError
+
+REPO = Path(__file__).resolve().parents[1]
+SCHEMA = REPO / "config" / "schema" / "site.schema.yaml"
+DATA_PREFIX = "$SCANFLOW_DATA"
+ASCII_ONLY = ("columns", "delimiter", "skip_lines", "scale")
+MULTI_SCAN_DRIVERS = ("e57", "ptx")
+
+
+def data_root() -> Path:
+    """Where the shared real data sets are: ``$SCANFLOW_DATA``, default ../shared/data beside the checkout."""
+    return Path(os.environ.get("SCANFLOW_DATA") or REPO.parent / "shared" / "data").resolve()
+
+
+def load_site(path: str | Path) -> dict:
+    """Read and validate a site file (YAML, loaded safely); return the config with defaults filled in."""
+    path = Path(path)
+    try:
+        config = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(path, None, "site config not found") from None
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1} column {mark.column + 1}" if mark else None
+        raise ConfigError(path, where, f"not valid YAML: {getattr(e, 'problem', e)}") from None
+    return validate_site(config, path)
+
+
+def validate_site(config, path: str | Path) -> dict:
+    """Validate ``config`` (read from ``path``) in place: schema with defaults, then cross-field checks."""
+    from snakemake.exceptions import WorkflowError
+    from snakemake.utils import validate
+
+    path = Path(path)
+    if not isinstance(config, dict) or not config:
+        raise ConfigError(path, None, "expected a mapping of site settings (site, raw_dir, days, stages)")
+    try:
+        validate(config, str(SCHEMA), set_default=True)
+    except WorkflowError as e:
+        error = e.__context__  # snakemake raises inside its handler of the jsonschema ValidationError
+        if not hasattr(error, "absolute_path"):
+            raise ConfigError(path, None, str(e)) from None
+        raise ConfigError(path, *describe(error)) from None
+    _check_site_id(config, path)
+    _check_ids(config, path)
+    _check_sources(config, path)
+    return config
+
+
+def key_path(parts) -> str:
+    """``days[0].scans[1].scan`` from a jsonschema path."""
+    out = ""
+    for p in parts:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
+    return out or "(top level)"
+
+
+def describe(error) -> tuple[str, str]:
+    """Key path and an expectation in words for a jsonschema ValidationError."""
+    parts = list(error.absolute_path)
+    kind, schema, value = error.validator, error.schema, error.instance
+    if kind == "additionalProperties":
+        allowed = sorted(schema.get("properties", {}))
+        extra = sorted(set(value) - set(allowed))
+        return key_path(parts + [extra[0]]), f"unknown key {extra[0]!r}; expected one of: {', '.join(allowed)}"
+    if kind == "required":
+        missing = [k for k in error.validator_value if k not in value][0]
+        return key_path(parts + [missing]), "missing required key"
+    if kind == "type":
+        want = error.validator_value
+        want = " or ".join(want) if isinstance(want, list) else want
+        return key_path(parts), f"expected {_article(want)}, got {_json_type(value)} {_short(value)}"
+    if kind == "enum":
+        return key_path(parts), f"expected one of {', '.join(map(str, error.validator_value))}; got {_short(value)}"
+    if kind == "oneOf":
+        options = [" with ".join(o["required"]) for o in error.validator_value if "required" in o]
+        return key_path(parts), f"expected exactly one of: {'; '.join(options) or error.message}"
+    return key_path(parts), error.message
+
+
+def _article(word: str) -> str:
+    return ("an " if word[:1] in "aeiou" else "a ") + word
+
+
+def _json_type(value) -> str:
+    return {bool: "boolean", int: "integer", float: "number", str: "string", list: "array", dict: "object"}.get(
+        type(value), "null" if value is None else type(value).__name__
+    )
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _check_site_id(config: dict, path: Path) -> None:
+    site_id = config["site"]["id"]
+    if path.name.endswith(".yaml") and path.stem != site_id:
+        raise ConfigError(path, "site.id", f"must equal the file name {path.stem!r} (results/<site>/ is named by it); got {site_id!r}")
+
+
+def _check_ids(config: dict, path: Path) -> None:
+    seen_days, seen_scans = set(), {}
+    for d, day in enumerate(config["days"]):
+        if day["id"] in seen_days:
+            raise ConfigError(path, f"days[{d}].id", f"duplicate day id {day['id']!r}")
+        seen_days.add(day["id"])
+        for s, scan in enumerate(day["scans"]):
+            where = f"days[{d}].scans[{s}].id"
+            if scan["id"] in seen_scans:
+                raise ConfigError(path, where, f"duplicate scan id {scan['id']!r} (also at {seen_scans[scan['id']]})")
+            seen_scans[scan["id"]] = where
+            sensor = scan["sensor"]
+            instruments = config["site"]["instruments"]
+            if instruments and sensor not in instruments:
+                raise ConfigError(
+                    path, f"days[{d}].scans[{s}].sensor", f"expected a key of site.instruments ({', '.join(instruments)}); got {sensor!r}"
+                )
+
+
+def raw_dir(config: dict) -> Path:
+    """The site's raw folder, with ``$SCANFLOW_DATA`` expanded and relative paths taken from the repository."""
+    text = config["raw_dir"]
+    if text == DATA_PREFIX or text.startswith(DATA_PREFIX + "/"):
+        return (data_root() / text[len(DATA_PREFIX) :].lstrip("/")).resolve()
+    folder = Path(text)
+    return (folder if folder.is_absolute() else REPO / folder).resolve()
+
+
+def raw_file(config: dict, relative: str, *, path: Path, where: str) -> Path:
+    """A raw file below raw_dir; refuses names that leave it (absolute, ``..``, links out)."""
+    root = raw_dir(config)
+    if Path(relative).is_absolute() or ".." in Path(relative).parts:
+        raise ConfigError(path, where, f"expected a path relative to raw_dir without '..'; got {relative!r}")
+    full = (root / relative).resolve()
+    if not full.is_relative_to(root):
+        raise ConfigError(path, where, f"{relative!r} resolves outside raw_dir ({root})")
+    if not full.is_file():
+        raise ConfigError(path, where, f"raw file not found: {root / relative}")
+    return full
+
+
+def _check_sources(config: dict, path: Path) -> None:
+    root = raw_dir(config)
+    if not root.is_dir():
+        hint = f" (SCANFLOW_DATA is {data_root()})" if config["raw_dir"].startswith(DATA_PREFIX) else ""
+        raise ConfigError(path, "raw_dir", f"raw folder not found: {root}{hint}")
+    for d, day in enumerate(config["days"]):
+        for s, scan in enumerate(day["scans"]):
+            base = f"days[{d}].scans[{s}]"
+            source = scan["scan"]
+            raw_file(config, source["file"], path=path, where=f"{base}.scan.file")
+            for key in ASCII_ONLY:
+                if key in source and source["driver"] != "ascii":
+                    raise ConfigError(path, f"{base}.scan.{key}", f"applies to the ascii driver only, not {source['driver']!r}")
+            if "index" in source and source["driver"] not in MULTI_SCAN_DRIVERS:
+                raise ConfigError(path, f"{base}.scan.index", f"applies to multi-scan files (e57, ptx) only, not {source['driver']!r}")
+            if "pose" in scan:
+                raw_file(config, scan["pose"]["file"], path=path, where=f"{base}.pose.file")
+            if "prior" in scan:
+                _check_prior(scan["prior"], path, f"{base}.prior")
+
+
+def _check_prior(prior: dict, path: Path, where: str) -> None:
+    from scanflow import se3
+
+    if "matrix" in prior and not se3.is_rigid(prior["matrix"], tol=1e-5):
+        raise ConfigError(path, f"{where}.matrix", "expected a rigid 4x4 transform (proper rotation, last row 0 0 0 1)")
+    if "axis" in prior and not any(prior["axis"]):
+        raise ConfigError(path, f"{where}.axis", "expected a non-zero rotation axis")
+
+
+def prior_matrix(prior: dict):
+    """The 4x4 T_site_scan of a config-given prior."""
+    import numpy as np
+
+    from scanflow import se3
+
+    if "matrix" in prior:
+        return np.asarray(prior["matrix"], dtype=float)
+    return se3.from_axis_angle(prior["axis"], np.radians(prior["angle_deg"]), prior.get("translation_m", (0, 0, 0)))
+
+
+def scans(config: dict) -> list[dict]:
+    """Every survey scan in acquisition order, each with its day id under ``day``."""
+    return [dict(scan, day=day["id"]) for day in config["days"] for scan in day["scans"]]

@@ -1,0 +1,56 @@
+"""One entry point for every stage script: from Snakemake's ``script:`` or from the command line.
+
+Both routes end in the same function call. A ScanflowError becomes one log line naming the file and
+field, the stage's outputs are removed (nothing half-written survives), and the exit code is 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Callable
+
+from scanflow.errors import ScanflowError
+from scanflow.log import setup
+
+
+def main(
+    name: str,
+    func: Callable[..., None],
+    build_parser: Callable[[], argparse.ArgumentParser],
+    from_cli: Callable[[dict], dict] | None,
+    from_snakemake: Callable[[object], dict],
+    outputs: tuple[str, ...],
+    smk: object | None = None,
+) -> None:
+    """Run ``func`` with keyword arguments from the ``snakemake`` object ``smk`` or from ``sys.argv``.
+
+    ``from_cli`` turns the parsed arguments into ``func``'s keywords (None: as they are);
+    ``outputs`` names the keyword arguments that are output paths (removed on failure).
+    """
+    if smk is not None:
+        kwargs = from_snakemake(smk)
+        log_file = smk.log[0] if len(smk.log) else None
+    else:
+        parser = build_parser()  # only here: under Snakemake the script's docstring is not first
+        parser.add_argument("--log", help="also write the log to this file")
+        kwargs = vars(parser.parse_args())
+        log_file = kwargs.pop("log")
+        if from_cli is not None:
+            kwargs = from_cli(kwargs)
+    log = setup(name, log_file)
+    try:
+        func(**kwargs)
+    except ScanflowError as e:
+        log.error(e.one_line())
+        for key in outputs:
+            for path in _paths(kwargs.get(key)):
+                Path(path).unlink(missing_ok=True)
+        sys.exit(2)
+
+
+def _paths(value) -> list:
+    if value is None:
+        return []
+    return list(value) if isinstance(value, (list, tuple)) else [value]
