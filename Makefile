@@ -1,0 +1,46 @@
+# The two commands a new user needs: `make demo` and `make test`. Both set up .venv/ first.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+SITE ?= demo
+ARGS ?=
+export SCANFLOW_DATA ?= $(abspath ../shared/data)
+
+.PHONY: setup system-deps demo run test lint clean
+
+setup: system-deps $(VENV)/.installed
+
+# open3d needs libusb-1.0 even headless; a new Debian machine lacks it (CONVENTIONS.md).
+system-deps:
+	@if ! /sbin/ldconfig -p | grep -q 'libusb-1.0.so.0'; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0; \
+	  else \
+	    echo "scanflow: install the system package libusb-1.0-0 (sudo apt-get install libusb-1.0-0), then rerun"; exit 1; \
+	  fi; \
+	fi
+
+$(VENV)/.installed: pyproject.toml requirements.lock
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade "pip==26.3"
+	$(BIN)/pip install --quiet -r requirements.lock
+	$(BIN)/pip install --quiet --no-deps -e .
+	touch $@
+
+demo: setup
+	$(MAKE) --no-print-directory run SITE=demo
+
+run: setup
+	@test -f config/sites/$(SITE).yaml || { echo "scanflow: no site config config/sites/$(SITE).yaml"; exit 1; }
+	$(BIN)/snakemake --configfile config/sites/$(SITE).yaml $(ARGS)
+
+test: setup
+	$(BIN)/pytest
+
+lint: setup
+	$(BIN)/snakefmt --check Snakefile stages/rules
+	$(BIN)/snakemake --lint --configfile config/sites/demo.yaml
+
+clean:
+	rm -rf results .snakemake
