@@ -51,6 +51,7 @@ def import_scan(
     """
     log = logging.getLogger("scanflow.import")
     started = time.monotonic()
+    log.info("%s: reading %s (%.1f MB) with driver %s", scan_id, raw_name or raw, Path(raw).stat().st_size / 1e6, driver)
     scan = read_scan_file(raw, driver, **(options or {}))
     log.info("%s: read %d points with fields %s from %s", scan_id, len(scan), ",".join(scan.fields), raw_name or raw)
 
