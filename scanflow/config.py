@@ -14,6 +14,7 @@ from scanflow.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 SCHEMA = REPO / "config" / "schema" / "site.schema.yaml"
+SIMULATION_SCHEMA = REPO / "config" / "schema" / "simulation.schema.yaml"
 DATA_PREFIX = "$SCANFLOW_DATA"
 ASCII_ONLY = ("columns", "delimiter", "skip_lines", "scale")
 MULTI_SCAN_DRIVERS = ("e57", "ptx")
@@ -46,22 +47,53 @@ def validate_site(config, path: str | Path) -> dict:
     path = Path(path)
     if not isinstance(config, dict) or not config:
         raise ConfigError(path, None, "expected a mapping of site settings (site, raw_dir, days, stages)")
+    if "simulation" in config:
+        _derive_simulated_days(config, path)
+    _schema_check(config, SCHEMA, path, prefix=[])
+    _check_site_id(config, path)
+    _check_ids(config, path)
+    _check_day_ids(config, path)
+    _check_sources(config, path)
+    return config
+
+
+def _schema_check(data, schema: Path, path: Path, prefix: list) -> None:
+    """snakemake.utils.validate with defaults; its error becomes one ConfigError line."""
+    from snakemake.exceptions import WorkflowError
+    from snakemake.utils import validate
+
     try:
-        validate(config, str(SCHEMA), set_default=True)
+        validate(data, str(schema), set_default=True)
     except WorkflowError as e:
         error = e.__context__  # snakemake raises inside its handler of the jsonschema ValidationError
         if not hasattr(error, "absolute_path"):
             raise ConfigError(path, None, str(e)) from None
-        raise ConfigError(path, *describe(error)) from None
-    _check_site_id(config, path)
-    _check_ids(config, path)
-    _check_sources(config, path)
-    return config
+        where, what = describe(error)
+        if prefix:  # describe() named the path inside the block: put the block's key in front
+            where = key_path(prefix) + ("" if where == "(top level)" else ("" if where.startswith("[") else ".") + where)
+        raise ConfigError(path, where, what) from None
+
+
+def _derive_simulated_days(config: dict, path: Path) -> None:
+    """A simulated site's days come from its simulation block (drivers/sim/plan.py)."""
+    from drivers.sim.plan import derive_days
+
+    if "days" in config:
+        raise ConfigError(path, "days", "a simulated site derives its days from `simulation`; remove `days`")
+    if not isinstance(config["simulation"], dict):
+        raise ConfigError(path, "simulation", f"expected an object, got {_json_type(config['simulation'])}")
+    _schema_check(config["simulation"], SIMULATION_SCHEMA, path, prefix=["simulation"])
+    config["days"] = derive_days(config["simulation"])
+
+
+def is_simulated(config: dict) -> bool:
+    return "simulation" in config
 
 
 def key_path(parts) -> str:
     """``days[0].scans[1].scan`` from a jsonschema path."""
     out = ""
+    parts = list(parts)
     for p in parts:
         out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else str(p))
     return out or "(top level)"
@@ -130,6 +162,22 @@ def _check_ids(config: dict, path: Path) -> None:
                 )
 
 
+def _check_day_ids(config: dict, path: Path) -> None:
+    """Calibration capture ids share the namespace of scan ids (both name per-scan files)."""
+    scan_ids = {scan["id"] for day in config["days"] for scan in day["scans"]}
+    seen = set()
+    for d, day in enumerate(config["days"]):
+        for c, capture in enumerate(day["calibration"]):
+            if capture["id"] in scan_ids or capture["id"] in seen:
+                raise ConfigError(path, f"days[{d}].calibration[{c}].id", f"duplicate id {capture['id']!r} (scan and capture ids must differ)")
+            seen.add(capture["id"])
+
+
+def captures(config: dict) -> list[dict]:
+    """Every calibration capture, each with its day id under ``day``."""
+    return [dict(c, day=day["id"]) for day in config["days"] for c in day["calibration"]]
+
+
 def raw_dir(config: dict) -> Path:
     """The site's raw folder, with ``$SCANFLOW_DATA`` expanded and relative paths taken from the repository."""
     text = config["raw_dir"]
@@ -139,7 +187,7 @@ def raw_dir(config: dict) -> Path:
     return (folder if folder.is_absolute() else REPO / folder).resolve()
 
 
-def raw_file(config: dict, relative: str, *, path: Path, where: str) -> Path:
+def raw_file(config: dict, relative: str, *, path: Path, where: str, must_exist: bool = True) -> Path:
     """A raw file below raw_dir; refuses names that leave it (absolute, ``..``, links out)."""
     root = raw_dir(config)
     if Path(relative).is_absolute() or ".." in Path(relative).parts:
@@ -147,30 +195,57 @@ def raw_file(config: dict, relative: str, *, path: Path, where: str) -> Path:
     full = (root / relative).resolve()
     if not full.is_relative_to(root):
         raise ConfigError(path, where, f"{relative!r} resolves outside raw_dir ({root})")
-    if not full.is_file():
+    if must_exist and not full.is_file():
         raise ConfigError(path, where, f"raw file not found: {root / relative}")
     return full
 
 
 def _check_sources(config: dict, path: Path) -> None:
+    simulated = is_simulated(config)
     root = raw_dir(config)
-    if not root.is_dir():
+    if simulated:
+        want = REPO / "results" / config["site"]["id"] / "raw"
+        if root != want.resolve():
+            raise ConfigError(path, "raw_dir", f"a simulated site writes its raw files to results/{config['site']['id']}/raw; got {config['raw_dir']!r}")
+    elif not root.is_dir():
         hint = f" (SCANFLOW_DATA is {data_root()})" if config["raw_dir"].startswith(DATA_PREFIX) else ""
         raise ConfigError(path, "raw_dir", f"raw folder not found: {root}{hint}")
+
+    def check(relative: str, where: str) -> None:
+        # A simulated site's files appear when its `simulate` rule runs; their names are still checked.
+        raw_file(config, relative, path=path, where=where, must_exist=not simulated)
+
     for d, day in enumerate(config["days"]):
         for s, scan in enumerate(day["scans"]):
             base = f"days[{d}].scans[{s}]"
-            source = scan["scan"]
-            raw_file(config, source["file"], path=path, where=f"{base}.scan.file")
-            for key in ASCII_ONLY:
-                if key in source and source["driver"] != "ascii":
-                    raise ConfigError(path, f"{base}.scan.{key}", f"applies to the ascii driver only, not {source['driver']!r}")
-            if "index" in source and source["driver"] not in MULTI_SCAN_DRIVERS:
-                raise ConfigError(path, f"{base}.scan.index", f"applies to multi-scan files (e57, ptx) only, not {source['driver']!r}")
+            _check_scan_source(scan["scan"], path, f"{base}.scan", check)
+            for k, photo in enumerate(scan.get("photos", {}).get("files", [])):
+                check(photo, f"{base}.photos.files[{k}]")
             if "pose" in scan:
-                raw_file(config, scan["pose"]["file"], path=path, where=f"{base}.pose.file")
+                check(scan["pose"]["file"], f"{base}.pose.file")
             if "prior" in scan:
                 _check_prior(scan["prior"], path, f"{base}.prior")
+        for name, log in day["logs"].items():
+            check(log["file"], f"days[{d}].logs.{name}.file")
+            if LOG_DRIVERS[name] != log["driver"]:
+                raise ConfigError(path, f"days[{d}].logs.{name}.driver", f"expected {LOG_DRIVERS[name]!r} for the {name} log; got {log['driver']!r}")
+        for c, capture in enumerate(day["calibration"]):
+            base = f"days[{d}].calibration[{c}]"
+            _check_scan_source(capture["scan"], path, f"{base}.scan", check)
+            for k, photo in enumerate(capture.get("photos", {}).get("files", [])):
+                check(photo, f"{base}.photos.files[{k}]")
+
+
+LOG_DRIVERS = {"wheels": "wheels", "imu": "imu", "stops": "scan-stops", "head_angles": "head-angles", "tracking": "tracking", "markers": "markers"}
+
+
+def _check_scan_source(source: dict, path: Path, base: str, check) -> None:
+    check(source["file"], f"{base}.file")
+    for key in ASCII_ONLY:
+        if key in source and source["driver"] != "ascii":
+            raise ConfigError(path, f"{base}.{key}", f"applies to the ascii driver only, not {source['driver']!r}")
+    if "index" in source and source["driver"] not in MULTI_SCAN_DRIVERS:
+        raise ConfigError(path, f"{base}.index", f"applies to multi-scan files (e57, ptx) only, not {source['driver']!r}")
 
 
 def _check_prior(prior: dict, path: Path, where: str) -> None:

@@ -16,10 +16,16 @@ properties:
       Folder that holds the site's raw files. May start with "$SCANFLOW_DATA/" (the shared real data
       sets, default ../shared/data beside the checkout); a relative path is taken from the repository
       root. Every raw file named below is relative to it and must stay inside it.
+  simulation:
+    $ref: "simulation.schema.yaml"
+    description: >
+      A simulated campaign instead of `days`: the `simulate` rule writes raw_dir (which must be
+      results/<site>/raw) and the days, scans, photos, logs and calibration captures are derived from it.
   days:
     type: array
     minItems: 1
-    description: The campaign's days in acquisition order; the first scan of the first day is the reference scan.
+    description: >
+      (Derived from `simulation` on a simulated site, where it must not be given.) The campaign's days in acquisition order; the first scan of the first day is the reference scan.
     items:
       $ref: "#/$defs/day"
   stages:
@@ -100,6 +106,30 @@ $defs:
         type: array
         minItems: 1
         items: {$ref: "#/$defs/scan"}
+      logs:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: The day's sensor logs (docs/formats.md), each a file below raw_dir and its driver.
+        properties:
+          wheels: {$ref: "#/$defs/log_source", description: Wheel-encoder ticks (driver wheels).}
+          imu: {$ref: "#/$defs/log_source", description: IMU yaw rate (driver imu).}
+          stops: {$ref: "#/$defs/log_source", description: When the robot stood at each scan (driver scan-stops).}
+          head_angles: {$ref: "#/$defs/log_source", description: Scanner head angle of every photo (driver head-angles).}
+          tracking: {$ref: "#/$defs/log_source", description: Tracking-system poses of the sensor frame (driver tracking).}
+          markers: {$ref: "#/$defs/log_source", description: Reflective markers in the tracking frame (driver markers).}
+      calibration:
+        type: array
+        default: []
+        description: Camera-scanner calibration captures of the day (not survey scans).
+        items:
+          type: object
+          additionalProperties: false
+          required: [id, scan]
+          properties:
+            id: {$ref: "#/$defs/id"}
+            scan: {$ref: "#/$defs/scan_source"}
+            photos: {$ref: "#/$defs/photo_source"}
   scan:
     type: object
     additionalProperties: false
@@ -111,6 +141,7 @@ $defs:
       time: {type: string, description: Acquisition time (ISO 8601), where known.}
       sensor: {type: string, default: scanner, description: Key of site.instruments that took the scan.}
       scan: {$ref: "#/$defs/scan_source"}
+      photos: {$ref: "#/$defs/photo_source"}
       pose: {$ref: "#/$defs/pose_source"}
       prior: {$ref: "#/$defs/pose_given"}
   scan_source:
@@ -136,6 +167,21 @@ $defs:
       scale: {type: number, exclusiveMinimum: 0, description: ascii only; factor from the file's unit to metres.}
     if: {properties: {driver: {const: ascii}}}
     then: {required: [columns]}
+  photo_source:
+    type: object
+    additionalProperties: false
+    required: [files]
+    description: The photos taken at this position (camera on the scanner head), JPEG with EXIF.
+    properties:
+      files: {type: array, minItems: 1, items: {$ref: "#/$defs/relative_file"}}
+      driver: {enum: [jpeg-exif], default: jpeg-exif}
+  log_source:
+    type: object
+    additionalProperties: false
+    required: [file, driver]
+    properties:
+      file: {$ref: "#/$defs/relative_file"}
+      driver: {enum: [wheels, imu, scan-stops, head-angles, tracking, markers]}
   pose_source:
     type: object
     additionalProperties: false

@@ -64,7 +64,7 @@ def test_bad_config_stops_before_any_job_with_one_line(tmp_path, site_3dtk):
     bad.write_text(yaml.safe_dump(cfg, sort_keys=False))
     proc = snakemake(tmp_path, bad)
     assert proc.returncode != 0
-    assert messages(proc) == [f"scanflow: {bad}: days[0].scans[0].colour: unknown key 'colour'; expected one of: id, pose, prior, scan, sensor, time"]
+    assert messages(proc) == [f"scanflow: {bad}: days[0].scans[0].colour: unknown key 'colour'; expected one of: id, photos, pose, prior, scan, sensor, time"]
     assert not (tmp_path / "results").exists()
 
     cfg = yaml.safe_load(site_3dtk.read_text())

@@ -1,0 +1,193 @@
+$schema: "https://json-schema.org/draft/2020-12/schema"
+title: scanflow simulated campaign (the `simulation` block of a site config)
+description: >
+  A deterministic simulated robotic campaign (drivers/sim). The `simulate` rule writes raw sensor files
+  to results/<site>/raw/ and ground truth to results/<site>/truth/; the site's days, scans, photos,
+  logs and calibration captures are derived from this block (docs/simulation.md).
+type: object
+additionalProperties: false
+required: [seed, scene, days]
+properties:
+  seed: {type: integer, minimum: 0, description: Seeds every random draw of the simulation.}
+  start_date: {type: string, pattern: "^[0-9]{4}-[0-9]{2}-[0-9]{2}$", default: "2026-05-04", description: Date of the first day; each further day is the next calendar day.}
+  start_time: {type: string, pattern: "^[0-9]{2}:[0-9]{2}:[0-9]{2}$", default: "09:00:00", description: Local time the robot starts each day.}
+  unregistrable_pairs:
+    type: array
+    default: []
+    items: {type: array, minItems: 2, maxItems: 2, items: {type: string}}
+    description: Scan pairs the scenario is built not to be registrable (e.g. two outdoor scans 50 m apart); written to truth/scenario.json.
+  scene: {$ref: "#/$defs/scene"}
+  scanner:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      step_deg: {type: number, exclusiveMinimum: 0, maximum: 5, default: 0.25, description: Angular step in azimuth and elevation.}
+      elevation_deg: {type: array, items: {type: number}, minItems: 2, maxItems: 2, default: [-40, 60]}
+      range_noise_m: {type: number, minimum: 0, default: 0.003}
+      min_range_m: {type: number, minimum: 0, default: 0.5}
+      max_range_m: {type: number, exclusiveMinimum: 0, default: 80}
+      reflectance_noise: {type: number, minimum: 0, default: 0.01}
+      make: {type: string, default: RIEGL}
+      model: {type: string, default: VZ-400 (simulated)}
+      serial: {type: string, default: S2222-SIM}
+  mount:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: The scanner on the robot.
+    properties:
+      height_m: {type: number, default: 1.1, description: Scanner origin above the floor.}
+      tilt_deg: {type: number, default: 0, description: Tilt of the scanner about the robot's y axis (the Residence mount).}
+  camera:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      width_px: {type: integer, minimum: 64, maximum: 8000, default: 1600}
+      aspect: {type: number, exclusiveMinimum: 0, default: 1.5, description: Width / height.}
+      focal_mm: {type: number, exclusiveMinimum: 0, default: 18}
+      sensor_width_mm: {type: number, exclusiveMinimum: 0, default: 22.2}
+      dist: {type: array, items: {type: number}, minItems: 5, maxItems: 5, default: [-0.12, 0.08, 0.0005, -0.0003, -0.01], description: "k1, k2, p1, p2, k3 (OpenCV)."}
+      photos_per_scan: {type: integer, minimum: 1, maximum: 36, default: 6}
+      remount_jitter_m: {type: number, minimum: 0, default: 0.005, description: Camera remounted every morning: per-day extrinsic change.}
+      remount_jitter_deg: {type: number, minimum: 0, default: 0.3}
+  robot:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      start: {type: array, items: {type: number}, minItems: 3, maxItems: 3, description: "Nominal start pose of every day: x, y (m), yaw (deg); default the first scan's position."}
+      start_jitter_m: {type: number, minimum: 0, default: 0.3}
+      start_jitter_deg: {type: number, minimum: 0, default: 5}
+      wheel_diameter_m: {type: number, exclusiveMinimum: 0, default: 0.26}
+      ticks_per_rev: {type: integer, minimum: 1, default: 4096}
+      wheel_base_m: {type: number, exclusiveMinimum: 0, default: 0.48}
+      speed_m_s: {type: number, exclusiveMinimum: 0, default: 0.5}
+      stop_s: {type: number, exclusiveMinimum: 0, default: 60}
+      slippery:
+        type: array
+        default: []
+        items:
+          type: object
+          additionalProperties: false
+          required: [x, y]
+          properties:
+            x: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+            y: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+            slip: {type: number, minimum: 0, maximum: 1, default: 0.15}
+  tracking:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      enabled: {type: boolean, default: false}
+      noise_m: {type: number, minimum: 0, default: 0.0005}
+      noise_deg: {type: number, minimum: 0, default: 0.01}
+      reflection_gain: {type: number, minimum: 0, default: 20}
+  calibration:
+    type: object
+    additionalProperties: false
+    default: {}
+    properties:
+      captures_per_day: {type: integer, minimum: 0, maximum: 20, default: 3}
+      board_cols: {type: integer, minimum: 3, default: 9, description: Inner corners along the board's width.}
+      board_rows: {type: integer, minimum: 3, default: 6}
+      square_m: {type: number, exclusiveMinimum: 0, default: 0.08}
+      distance_m: {type: array, items: {type: number}, minItems: 2, maxItems: 2, default: [2.0, 3.2], description: Range of board distances from the scanner.}
+      step_deg: {type: number, exclusiveMinimum: 0, default: 0.05, description: Angular step of the fine scan of the board's surroundings.}
+      window_deg: {type: number, exclusiveMinimum: 0, default: 30, description: Width and height of that fine scan's window.}
+  days:
+    type: array
+    minItems: 1
+    items:
+      type: object
+      additionalProperties: false
+      required: [id, scans]
+      properties:
+        id: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9_-]*$"}
+        scans:
+          type: array
+          minItems: 1
+          items:
+            type: object
+            additionalProperties: false
+            required: [id, at]
+            properties:
+              id: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9_-]*$"}
+              at: {type: array, items: {type: number}, minItems: 3, maxItems: 3, description: "x, y (m), yaw (deg) of the robot at the scan."}
+
+$defs:
+  xy: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+  range: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+  scene:
+    type: object
+    additionalProperties: false
+    required: [rooms]
+    description: The interior, built by drivers/sim/scene.py (docs/simulation.md).
+    properties:
+      wall_thickness_m: {type: number, exclusiveMinimum: 0, default: 0.3}
+      rooms:
+        type: array
+        minItems: 1
+        items:
+          type: object
+          additionalProperties: false
+          required: [id, x, y]
+          properties:
+            id: {type: string}
+            x: {$ref: "#/$defs/range"}
+            y: {$ref: "#/$defs/range"}
+            floor_z: {type: number}
+            height_m: {type: number, exclusiveMinimum: 0}
+            ceiling: {enum: [flat, vault, none]}
+            floor: {enum: [mosaic, plain, gravel]}
+            walls: {enum: [fresco, plaster, stone]}
+            outdoor: {type: boolean}
+            wall_thickness_m: {type: number, exclusiveMinimum: 0}
+            pilasters: {type: boolean}
+            niches: {type: integer, minimum: 0}
+            margin_m: {type: number, minimum: 0}
+            columns: {type: array, items: {$ref: "#/$defs/xy"}}
+      doors:
+        type: array
+        items:
+          type: object
+          additionalProperties: false
+          required: [at]
+          properties:
+            at: {$ref: "#/$defs/xy"}
+            width_m: {type: number, exclusiveMinimum: 0}
+            height_m: {type: number, exclusiveMinimum: 0}
+      windows:
+        type: array
+        items:
+          type: object
+          additionalProperties: false
+          required: [at]
+          properties:
+            at: {$ref: "#/$defs/xy"}
+            z: {$ref: "#/$defs/range"}
+            width_m: {type: number, exclusiveMinimum: 0}
+      occluders:
+        type: array
+        items:
+          type: object
+          additionalProperties: false
+          required: [type, at]
+          properties:
+            type: {enum: [tripod, chandelier, cabinet, statue]}
+            at: {type: array, items: {type: number}, minItems: 2, maxItems: 3}
+            size: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+            yaw_deg: {type: number}
+      markers:
+        type: array
+        items:
+          type: object
+          additionalProperties: false
+          required: [id, at, normal]
+          properties:
+            id: {type: string}
+            at: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+            normal: {type: array, items: {type: number}, minItems: 3, maxItems: 3}
+            radius_m: {type: number, exclusiveMinimum: 0}

@@ -1,0 +1,76 @@
+"""What a simulated campaign will write, known before anything is simulated: the site's days with
+their scans, photos, logs and calibration captures, in the raw layout of docs/simulation.md.
+
+Pure and cheap (no geometry): the workflow derives its DAG from it when it reads the site config.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+
+
+def capture_ids(sim: dict, day_id: str) -> list[str]:
+    """Calibration capture ids of one day."""
+    return [f"{day_id}-cal{j}" for j in range(sim["calibration"]["captures_per_day"])]
+
+
+def photo_files(folder: str, stem: str, count: int) -> list[str]:
+    return [f"{folder}/{stem}_p{k}.jpg" for k in range(count)]
+
+
+def day_date(sim: dict, index: int) -> str:
+    start = dt.date.fromisoformat(sim["start_date"])
+    return (start + dt.timedelta(days=index)).isoformat()
+
+
+def derive_days(sim: dict) -> list[dict]:
+    """The ``days`` section of the site config for a (schema-validated) ``simulation`` block."""
+    n_photos = sim["camera"]["photos_per_scan"]
+    tracking = sim["tracking"]["enabled"]
+    days = []
+    for index, day in enumerate(sim["days"]):
+        d = day["id"]
+        logs = {
+            "wheels": {"file": f"logs/{d}/wheels.csv", "driver": "wheels"},
+            "imu": {"file": f"logs/{d}/imu.csv", "driver": "imu"},
+            "stops": {"file": f"logs/{d}/scans.csv", "driver": "scan-stops"},
+            "head_angles": {"file": f"logs/{d}/head_angles.csv", "driver": "head-angles"},
+        }
+        if tracking:
+            logs["tracking"] = {"file": f"tracking/{d}.csv", "driver": "tracking"}
+            logs["markers"] = {"file": "tracking/markers.csv", "driver": "markers"}
+        days.append(
+            {
+                "id": d,
+                "date": day_date(sim, index),
+                "scans": [
+                    {
+                        "id": s["id"],
+                        "scan": {"file": f"scans/{s['id']}.e57", "driver": "e57"},
+                        "photos": {"files": photo_files(f"photos/{s['id']}", s["id"], n_photos)},
+                    }
+                    for s in day["scans"]
+                ],
+                "logs": logs,
+                "calibration": [
+                    {
+                        "id": c,
+                        "scan": {"file": f"calibration/{d}/{c}.e57", "driver": "e57"},
+                        "photos": {"files": photo_files(f"calibration/{d}", c, 1)},
+                    }
+                    for c in capture_ids(sim, d)
+                ],
+            }
+        )
+    return days
+
+
+def raw_files(days: list[dict]) -> list[str]:
+    """Every raw file the simulation writes (relative to raw_dir), for the `simulate` rule's outputs."""
+    files: list[str] = []
+    for day in days:
+        for scan in day["scans"] + day["calibration"]:
+            files.append(scan["scan"]["file"])
+            files.extend(scan.get("photos", {}).get("files", []))
+        files.extend(log["file"] for log in day["logs"].values())
+    return sorted(set(files))
