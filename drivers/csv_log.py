@@ -45,6 +45,8 @@ def read_log(path: str | Path, tag: str, columns: dict[str, type]) -> dict[str, 
     except UnicodeDecodeError as e:
         raise DriverError(path, f"byte {e.start}", "not a text log (invalid UTF-8)") from None
     lines = text.splitlines()
+    if text and not text.endswith("\n"):  # every log ends with a line end: a cut last row could still parse
+        raise DriverError(path, f"line {len(lines)}", "truncated: the last line has no line end (file cut mid-line)")
     if not lines or lines[0].strip() != f"# {tag}":
         found = lines[0][:60] if lines else "an empty file"
         raise DriverError(path, "line 1", f"expected the format tag '# {tag}', found {found!r}")
@@ -67,6 +69,8 @@ def read_log(path: str | Path, tag: str, columns: dict[str, type]) -> dict[str, 
             if kind is float and not np.isfinite(value):
                 raise DriverError(path, f"line {number}", f"field {name!r}: not a finite number ({cell})")
             values[name].append(value)
+    if not values[want[0]]:
+        raise DriverError(path, "line 3", "the log holds no rows")
     dtypes = {float: np.float64, int: np.int64, str: str}
     return {name: np.asarray(values[name], dtype=dtypes[columns[name]]) for name in want}
 

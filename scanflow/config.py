@@ -41,9 +41,6 @@ def load_site(path: str | Path) -> dict:
 
 def validate_site(config, path: str | Path) -> dict:
     """Validate ``config`` (read from ``path``) in place: schema with defaults, then cross-field checks."""
-    from snakemake.exceptions import WorkflowError
-    from snakemake.utils import validate
-
     path = Path(path)
     if not isinstance(config, dict) or not config:
         raise ConfigError(path, None, "expected a mapping of site settings (site, raw_dir, days, stages)")
