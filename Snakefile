@@ -6,6 +6,7 @@ min_version("9.0")
 
 
 include: "stages/rules/common.smk"
+include: "stages/rules/simulate.smk"
 include: "stages/rules/import.smk"
 include: "stages/rules/prior.smk"
 include: "stages/rules/summary.smk"

@@ -201,9 +201,9 @@ def _check_sources(config: dict, path: Path) -> None:
     simulated = is_simulated(config)
     root = raw_dir(config)
     if simulated:
-        want = REPO / "results" / config["site"]["id"] / "raw"
-        if root != want.resolve():
-            raise ConfigError(path, "raw_dir", f"a simulated site writes its raw files to results/{config['site']['id']}/raw; got {config['raw_dir']!r}")
+        want = f"results/{config['site']['id']}/raw"
+        if config["raw_dir"].rstrip("/") != want:
+            raise ConfigError(path, "raw_dir", f"a simulated site writes its raw files to {want}; got {config['raw_dir']!r}")
     elif not root.is_dir():
         hint = f" (SCANFLOW_DATA is {data_root()})" if config["raw_dir"].startswith(DATA_PREFIX) else ""
         raise ConfigError(path, "raw_dir", f"raw folder not found: {root}{hint}")

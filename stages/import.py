@@ -6,7 +6,6 @@ points and are counted in the summary instead.
 """
 
 import argparse
-import hashlib
 import json
 import logging
 import time
@@ -16,7 +15,7 @@ import numpy as np
 
 from drivers import read_scan_file, threedtk
 from scanflow import se3
-from scanflow.files import write_json
+from scanflow.files import sha256, write_json
 from scanflow.scanfile import write_scan
 from scanflow.stage import main
 
@@ -107,14 +106,6 @@ def summarise(scan, bins: int) -> dict:
     if scan.rgb is not None:
         out["rgb_mean"] = scan.rgb.mean(axis=0).round(3).tolist()
     return out
-
-
-def sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _jsonable(value):

@@ -45,9 +45,9 @@ properties:
     default: {}
     properties:
       width_px: {type: integer, minimum: 64, maximum: 8000, default: 1600}
-      aspect: {type: number, exclusiveMinimum: 0, default: 1.5, description: Width / height.}
       focal_mm: {type: number, exclusiveMinimum: 0, default: 18}
       sensor_width_mm: {type: number, exclusiveMinimum: 0, default: 22.2}
+      sensor_height_mm: {type: number, exclusiveMinimum: 0, default: 14.8, description: With the width gives the image height.}
       dist: {type: array, items: {type: number}, minItems: 5, maxItems: 5, default: [-0.12, 0.08, 0.0005, -0.0003, -0.01], description: "k1, k2, p1, p2, k3 (OpenCV)."}
       photos_per_scan: {type: integer, minimum: 1, maximum: 36, default: 6}
       remount_jitter_m: {type: number, minimum: 0, default: 0.005, description: Camera remounted every morning: per-day extrinsic change.}
@@ -61,7 +61,7 @@ properties:
       start_jitter_m: {type: number, minimum: 0, default: 0.3}
       start_jitter_deg: {type: number, minimum: 0, default: 5}
       wheel_diameter_m: {type: number, exclusiveMinimum: 0, default: 0.26}
-      ticks_per_rev: {type: integer, minimum: 1, default: 4096}
+      counts_per_rev: {type: integer, minimum: 1, default: 4096, description: Encoder ticks per wheel revolution (f = 1 / counts_per_rev).}
       wheel_base_m: {type: number, exclusiveMinimum: 0, default: 0.48}
       speed_m_s: {type: number, exclusiveMinimum: 0, default: 0.5}
       stop_s: {type: number, exclusiveMinimum: 0, default: 60}

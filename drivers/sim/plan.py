@@ -74,3 +74,13 @@ def raw_files(days: list[dict]) -> list[str]:
             files.extend(scan.get("photos", {}).get("files", []))
         files.extend(log["file"] for log in day["logs"].values())
     return sorted(set(files))
+
+
+def truth_files(days: list[dict], tracking: bool) -> list[str]:
+    """Every ground-truth file (relative to truth/); only the evaluate stage reads them."""
+    files = ["poses.json", "cameras.json", "scenario.json", "calibration.json"]
+    files += [f"colour/{s['id']}.npz" for day in days for s in day["scans"]]
+    files += [f"paths/{day['id']}.csv" for day in days]
+    if tracking:
+        files.append("tracking.json")
+    return files

@@ -8,7 +8,7 @@ from pathlib import Path
 sys.path.insert(0, workflow.basedir)
 
 from scanflow import se3
-from scanflow.config import prior_matrix, raw_file, scans, validate_site
+from scanflow.config import captures, prior_matrix, raw_file, scans, validate_site
 from scanflow.errors import ConfigError
 
 # A bad config stops the run before any job with one line (SystemExit: no traceback around it).
@@ -30,30 +30,64 @@ BENCH = f"{RESULTS}/benchmarks"
 ENV = "../../envs/scanflow.yaml"
 SCANS = {scan["id"]: scan for scan in scans(config)}
 SCAN_IDS = list(SCANS)  # campaign order: the first is the reference scan
+CAPTURES = {capture["id"]: capture for capture in captures(config)}
+CAPTURE_IDS = list(CAPTURES)
+DAYS = {day["id"]: day for day in config["days"]}
+DAY_IDS = list(DAYS)
+# Positions with photos: survey scans and calibration captures.
+POSITIONS = {p["id"]: p for p in list(SCANS.values()) + list(CAPTURES.values())}
+PHOTO_IDS = [p for p in POSITIONS if "photos" in POSITIONS[p]]
+LOG_DAY_IDS = [d for d in DAY_IDS if DAYS[d]["logs"]]
+
+
+def _alternatives(ids):
+    return "|".join(re.escape(i) for i in ids) or "(?!)"
 
 
 wildcard_constraints:
-    scan="|".join(re.escape(s) for s in SCAN_IDS),
+    scan=_alternatives(SCAN_IDS),
+    capture=_alternatives(CAPTURE_IDS),
+    position=_alternatives(POSITIONS),
+    day=_alternatives(DAY_IDS),
+
+
+SIMULATED = "simulation" in config
+if SIMULATED:
+    from drivers.sim.plan import raw_files, truth_files
+
+    SIM_RAW_FILES = raw_files(config["days"])
+    SIM_TRUTH_FILES = truth_files(
+        config["days"], config["simulation"]["tracking"]["enabled"]
+    )
+
+
+def raw(relative):
+    """A raw file's path (names were checked when the config was validated). A simulated site's raw
+    files are outputs of its simulate rule, so they stay relative to the working directory.
+    """
+    if SIMULATED:
+        return f"{RESULTS}/raw/{relative}"
+    return str(
+        raw_file(config, relative, path=CONFIG_FILE, where=relative, must_exist=False)
+    )
 
 
 def import_inputs(wildcards):
     """The raw files of one scan: the scan file and, where the config names one, its pose file."""
     scan = SCANS[wildcards.scan]
-    files = {
-        "scan": str(
-            raw_file(config, scan["scan"]["file"], path=CONFIG_FILE, where="scan.file")
-        )
-    }
+    files = {"scan": raw(scan["scan"]["file"])}
     if "pose" in scan:
-        files["pose"] = str(
-            raw_file(config, scan["pose"]["file"], path=CONFIG_FILE, where="pose.file")
-        )
+        files["pose"] = raw(scan["pose"]["file"])
     return files
 
 
 def import_source(wildcards):
-    """Driver, driver options and metadata of one scan, as plain (deterministic) values."""
-    scan = SCANS[wildcards.scan]
+    """Driver, driver options and metadata of one scan or capture, as plain (deterministic) values."""
+    scan = (
+        SCANS[wildcards.scan]
+        if "scan" in wildcards.keys()
+        else CAPTURES[wildcards.capture]
+    )
     source = scan["scan"]
     instruments = config["site"]["instruments"]
     return {
@@ -65,5 +99,31 @@ def import_source(wildcards):
         "pose_driver": scan["pose"]["driver"] if "pose" in scan else None,
         "prior": se3.to_rows(prior_matrix(scan["prior"])) if "prior" in scan else None,
         "time_iso": scan.get("time"),
-        "sensor": dict(instruments.get(scan["sensor"], {}), key=scan["sensor"]),
+        "sensor": dict(
+            instruments.get(scan.get("sensor", "scanner"), {}),
+            key=scan.get("sensor", "scanner"),
+        ),
     }
+
+
+def capture_inputs(wildcards):
+    return {"scan": raw(CAPTURES[wildcards.capture]["scan"]["file"])}
+
+
+def photo_inputs(wildcards):
+    """The photos of one position and the day's head-angle log."""
+    position = POSITIONS[wildcards.position]
+    return {
+        "photos": [raw(f) for f in position["photos"]["files"]],
+        "head_angles": raw(DAYS[position["day"]]["logs"]["head_angles"]["file"]),
+    }
+
+
+def log_inputs(wildcards):
+    """The raw logs of one day, by log name."""
+    return {name: raw(log["file"]) for name, log in DAYS[wildcards.day]["logs"].items()}
+
+
+def day_positions(day_id):
+    day = DAYS[day_id]
+    return [s["id"] for s in day["scans"] + day["calibration"] if "photos" in s]

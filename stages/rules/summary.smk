@@ -1,6 +1,11 @@
 rule summary:
     input:
         imports=expand(f"{RESULTS}/import/{{scan}}.json", scan=SCAN_IDS),
+        photos=expand(f"{RESULTS}/import/photos/{{position}}.json", position=PHOTO_IDS),
+        captures=expand(
+            f"{RESULTS}/import/calibration/{{capture}}.json", capture=CAPTURE_IDS
+        ),
+        logs=expand(f"{RESULTS}/import/logs/{{day}}.json", day=LOG_DAY_IDS),
     output:
         metrics=f"{RESULTS}/report/metrics.json",
     log:
