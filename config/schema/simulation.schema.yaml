@@ -50,7 +50,7 @@ properties:
       sensor_height_mm: {type: number, exclusiveMinimum: 0, default: 14.8, description: With the width gives the image height.}
       dist: {type: array, items: {type: number}, minItems: 5, maxItems: 5, default: [-0.12, 0.08, 0.0005, -0.0003, -0.01], description: "k1, k2, p1, p2, k3 (OpenCV)."}
       photos_per_scan: {type: integer, minimum: 1, maximum: 36, default: 6}
-      remount_jitter_m: {type: number, minimum: 0, default: 0.005, description: Camera remounted every morning: per-day extrinsic change.}
+      remount_jitter_m: {type: number, minimum: 0, default: 0.005, description: "Camera remounted every morning, so the extrinsic changes per day."}
       remount_jitter_deg: {type: number, minimum: 0, default: 0.3}
   robot:
     type: object

@@ -1,29 +1,69 @@
-# The demo site: until the simulated campaign exists, the 3DTK example scans (same as 3dtk-dat.yaml).
+# demo: the embedded demo site. A simulated small Roman house (atrium with columns, tablinum,
+# cubiculum), 6 scans over 2 days, photos 1600 px wide, wheel encoders, IMU and the tracking system,
+# 3 calibration captures a day. `make demo` generates its raw data through the simulate rule.
 site:
   id: demo
-  name: 3DTK example scans (Osnabrueck robot campaign)
-  monument: University building corridor (3DTK bundled example "dat")
-  location: Osnabrueck, Germany
+  name: Simulated Roman house (demo)
+  monument: Simulated domus with atrium, tablinum and cubiculum
+  location: simulation (modelled on Ostia Antica, Italy)
   crs: null
-  operator: 3DTK authors (University of Osnabrueck / Wuerzburg)
-  organisation: 3DTK - The 3D Toolkit
-  licence: GPLv3 (3DTK repository)
-  description: Three real scans, 81,360 points each, with odometry poses; no reflectance or colour.
+  operator: scanflow simulator
+  organisation: scanflow
+  licence: CC0-1.0 (generated data)
+  description: Three rooms joined by doors; mosaic floors, fresco walls, columns, occluders, reflective markers.
   instruments:
-    scanner:
-      make: SICK
-      model: LMS 2D scanner on a rotating unit (Kurt3D robot)
-      serial: null
-raw_dir: $SCANFLOW_DATA/3dtk_dat
-days:
-  - id: day1
-    scans:
-      - id: scan000
-        scan: {file: scan000.3d, driver: 3dtk-uos}
-        pose: {file: scan000.pose, driver: 3dtk-pose}
-      - id: scan001
-        scan: {file: scan001.3d, driver: 3dtk-uos}
-        pose: {file: scan001.pose, driver: 3dtk-pose}
-      - id: scan002
-        scan: {file: scan002.3d, driver: 3dtk-uos}
-        pose: {file: scan002.pose, driver: 3dtk-pose}
+    scanner: {make: RIEGL, model: VZ-400 (simulated), serial: S2222-SIM}
+    camera: {make: Canon, model: Canon EOS 1000D (simulated), serial: C1000D-SIM}
+    imu: {make: Xsens, model: MTi (simulated), serial: null}
+    wheel_encoders: {make: Maxon, model: Volksbot RT 3 encoders (simulated), serial: null}
+    tracking: {make: Nikon, model: iSpace (simulated), serial: null}
+raw_dir: results/demo/raw
+simulation:
+  seed: 2026
+  scene:
+    wall_thickness_m: 0.3
+    rooms:
+      - {id: atrium, x: [0, 8], y: [0, 6], height_m: 4.0, ceiling: vault, floor: mosaic, walls: fresco, pilasters: true, niches: 1, columns: [[2.5, 2.0], [5.5, 2.0], [2.5, 4.0], [5.5, 4.0]]}
+      - {id: tablinum, x: [8.3, 13], y: [0.5, 5.5], height_m: 3.5, ceiling: flat, floor: mosaic, walls: fresco, pilasters: true}
+      - {id: cubiculum, x: [0, 5], y: [6.3, 10], height_m: 3.2, ceiling: flat, floor: mosaic, walls: fresco, niches: 1}
+    doors:
+      - {at: [8.15, 3.0], width_m: 1.4, height_m: 2.4}
+      - {at: [2.5, 6.15], width_m: 1.2, height_m: 2.2}
+    windows:
+      - {at: [4.0, -0.15], z: [1.8, 3.2], width_m: 1.4}
+      - {at: [10.6, 5.65], z: [1.6, 2.8], width_m: 1.2}
+    occluders:
+      - {type: chandelier, at: [4.0, 3.0, 3.0]}
+      - {type: tripod, at: [6.8, 1.0]}
+      - {type: cabinet, at: [12.2, 4.7], size: [1.2, 0.5, 1.8], yaw_deg: 0}
+      - {type: statue, at: [0.8, 9.2], size: [0.5, 0.5, 1.7]}
+    markers:
+      - {id: M1, at: [0.0, 1.5, 2.2], normal: [1, 0, 0]}
+      - {id: M2, at: [0.0, 4.6, 2.0], normal: [1, 0, 0]}
+      - {id: M3, at: [1.5, 0.0, 2.5], normal: [0, 1, 0]}
+      - {id: M4, at: [6.5, 6.0, 2.3], normal: [0, -1, 0]}
+      - {id: M5, at: [13.0, 1.8, 2.0], normal: [-1, 0, 0]}
+      - {id: M6, at: [13.0, 4.0, 2.5], normal: [-1, 0, 0]}
+      - {id: M7, at: [10.5, 0.5, 2.2], normal: [0, 1, 0]}
+      - {id: M8, at: [2.0, 10.0, 2.0], normal: [0, -1, 0]}
+      - {id: M9, at: [5.0, 8.0, 1.9], normal: [-1, 0, 0]}
+  scanner: {step_deg: 0.25}
+  camera: {width_px: 1600, photos_per_scan: 6}
+  robot:
+    start: [1.5, 1.2, 0]
+    slippery:
+      - {x: [9.0, 12.5], y: [1.0, 2.6], slip: 0.15}
+  tracking: {enabled: true}
+  calibration: {captures_per_day: 3, step_deg: 0.05}
+  unregistrable_pairs: []
+  days:
+    - id: day1
+      scans:
+        - {id: scan000, at: [1.5, 3.0, 0]}
+        - {id: scan001, at: [4.0, 5.0, 20]}
+        - {id: scan002, at: [6.8, 3.0, -10]}
+    - id: day2
+      scans:
+        - {id: scan003, at: [10.5, 3.0, 180]}
+        - {id: scan004, at: [11.8, 1.6, 135]}
+        - {id: scan005, at: [2.5, 8.2, -90]}
