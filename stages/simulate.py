@@ -13,10 +13,10 @@ from scanflow.errors import ScanflowError
 from scanflow.stage import main
 
 
-def simulate(simulation: dict, raw_dir: str, truth_dir: str, expected: list[str] | None = None) -> None:
-    """Run the simulation; ``expected`` (the rule's outputs) must all exist afterwards."""
+def simulate(simulation: dict, raw_dir: str, truth_dir: str, expected: list[str] | None = None, workers: int = 1) -> None:
+    """Run the simulation in ``workers`` processes; ``expected`` (the rule's outputs) must all exist afterwards."""
     try:
-        simulate_campaign(simulation, raw_dir, truth_dir)
+        simulate_campaign(simulation, raw_dir, truth_dir, workers=workers)
     except ValueError as e:  # a scenario that cannot be built (position in a wall, no route, ...)
         raise ScanflowError(None, "simulation", str(e)) from None
     missing = [p for p in expected or [] if not Path(p).exists()]
@@ -29,6 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("site_config", help="config/sites/<site>.yaml with a simulation block")
     p.add_argument("--raw-dir", required=True)
     p.add_argument("--truth-dir", required=True)
+    p.add_argument("--workers", type=int, default=1, help="processes for scans and photos")
     return p
 
 
@@ -40,7 +41,7 @@ def _from_cli(kwargs: dict) -> dict:
 
 
 def _from_snakemake(smk) -> dict:
-    return dict(simulation=smk.params.simulation, raw_dir=smk.params.raw_dir, truth_dir=smk.params.truth_dir, expected=list(smk.output))
+    return dict(simulation=smk.params.simulation, raw_dir=smk.params.raw_dir, truth_dir=smk.params.truth_dir, expected=list(smk.output), workers=smk.threads)
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ simulation:
   scanner: {step_deg: 0.25}
   camera: {width_px: 1600, photos_per_scan: 6}
   robot:
-    start: [1.5, 1.2, 0]
+    start: [0.8, 3.0, 0]
     slippery:
       - {x: [9.0, 12.5], y: [1.0, 2.6], slip: 0.15}
   tracking: {enabled: true}

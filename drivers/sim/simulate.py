@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+import multiprocessing
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +42,11 @@ def _streams(seed: int, names: list[str]) -> dict[str, np.random.Generator]:
     return {name: np.random.default_rng(child) for name, child in zip(names, children)}
 
 
+def task_rng(seed: int, name: str) -> np.random.Generator:
+    """The stream of one scan or capture: independent of the order (or process) in which tasks run."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(zlib.crc32(name.encode()),)))
+
+
 def local_time(sim: dict, day_index: int, t_s: float) -> dt.datetime:
     start = dt.datetime.fromisoformat(f"{day_date(sim, day_index)}T{sim['start_time']}")
     return start + dt.timedelta(seconds=float(t_s))
@@ -59,14 +66,14 @@ def robot_pose(x: float, y: float, yaw: float, floor_z: float = 0.0) -> np.ndarr
     return se3.from_axis_angle([0.0, 0.0, 1.0], yaw, [x, y, floor_z])
 
 
-def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path) -> dict:
+def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, workers: int = 1) -> dict:
     """Write the campaign described by the (validated) ``simulation`` block; return a short summary."""
     from drivers.sim.scene import build_scene
 
     started = time.monotonic()
     raw, truth = Path(raw_dir), Path(truth_dir)
     day_ids = [d["id"] for d in sim["days"]]
-    rngs = _streams(sim["seed"], ["scene", "tracking", "markers"] + [f"{d}/{k}" for d in day_ids for k in ("camera", "robot", "encoder", "imu", "scans", "photos", "tracking", "calibration")])
+    rngs = _streams(sim["seed"], ["scene", "tracking", "markers"] + [f"{d}/{k}" for d in day_ids for k in ("camera", "robot", "encoder", "imu", "tracking", "calibration")])
     scene = build_scene(sim["scene"], seed=sim["seed"])
     log.info("scene: %d rooms, thinnest wall %.2f m, built in %.1f s", len(scene.rooms), scene.thinnest_wall_m, time.monotonic() - started)
     _check_positions(scene, sim)
@@ -83,6 +90,7 @@ def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path) -> 
 
     poses, cameras, calibration_truth = {}, {}, {}
     n_photos_total = 0
+    tasks: list[tuple] = []
     for day_index, day in enumerate(sim["days"]):
         d = day["id"]
         T_scan_camera0 = cam.default_T_scan_camera0(rngs[f"{d}/camera"], c["remount_jitter_m"], c["remount_jitter_deg"])
@@ -108,30 +116,22 @@ def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path) -> 
             poses[sid] = se3.to_rows(T_site_scan)
             stop_T[sid] = T_site_scan
             t0 = traj.stops[sid][0]
-            sim_scan = simulate_scan(scene, T_site_scan, spec, rngs[f"{d}/scans"])
-            write_e57(raw / "scans" / f"{sid}.e57", sim_scan, sid, spec=spec, gps_time_s=gps_seconds(local_time(sim, day_index, t0 + SCAN_START_S)))
-            angles = cam.head_angles(c["photos_per_scan"])
-            visible = np.zeros((len(sim_scan.xyz), len(angles)), dtype=bool)
-            for k, angle in enumerate(angles):
-                name = f"{sid}_p{k}.jpg"
+            photos = []
+            for k, angle in enumerate(cam.head_angles(c["photos_per_scan"])):
                 t_photo = t0 + PHOTO_START_S + PHOTO_EVERY_S * k
-                T_site_camera = T_site_scan @ cam.T_scan_camera_at(T_scan_camera0, angle)
-                image = cam.render(scene, camera, T_site_camera, rng=rngs[f"{d}/photos"])
-                cam.write_jpeg(raw / "photos" / sid / name, image, time_iso=local_time(sim, day_index, t_photo).isoformat(), focal_mm=c["focal_mm"])
-                visible[:, k] = cam.visible_from(scene, camera, T_site_camera, sim_scan.true_site)
-                head_rows.append((sid, name, float(np.degrees(angle)), t_photo))
-            n_photos_total += len(angles)
-            _, true_rgb = scene.surface(sim_scan.true_site, sim_scan.prim)
-            _write_npz(truth / "colour" / f"{sid}.npz", rgb=true_rgb, visible=np.packbits(visible, axis=1), photos=len(angles))
-            log.info("%s: %d points, %d photos (%.0f s so far)", sid, len(sim_scan.xyz), len(angles), time.monotonic() - started)
+                photos.append((f"{sid}_p{k}.jpg", float(angle), local_time(sim, day_index, t_photo).isoformat()))
+                head_rows.append((sid, photos[-1][0], float(np.degrees(angle)), t_photo))
+            tasks.append(("scan", sid, T_site_scan, T_scan_camera0, photos, gps_seconds(local_time(sim, day_index, t0 + SCAN_START_S))))
+            n_photos_total += len(photos)
 
-        calibration_truth[d] = _calibration_day(sim, day_index, scene, spec, camera, T_scan_camera0, robot_pose(*start) @ T_robot_scan, raw, head_rows, rngs[f"{d}/calibration"])
+        calibration_truth[d] = _plan_calibration(sim, day_index, scene, camera, T_scan_camera0, robot_pose(*start) @ T_robot_scan, head_rows, tasks, rngs[f"{d}/calibration"])
         cam.write_head_angle_log(raw / "logs" / d / "head_angles.csv", sorted(head_rows, key=lambda r: r[3]))
         if tracking_on:
             tparams = tracking.TrackingParams.from_dict({k: sim["tracking"][k] for k in ("noise_m", "noise_deg", "reflection_gain")})
             logged = tracking.tracking_log(stop_T, traj.stops, T_track_site, T_scan_sensor, scene.windows, scene.chandeliers, tparams, rngs[f"{d}/tracking"])
             tracking.write_tracking(raw / "tracking" / f"{d}.csv", logged)
 
+    _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started)
     if tracking_on:
         markers = {m["id"]: m["centre"] for m in scene.markers}
         tracking.write_markers(raw / "tracking" / "markers.csv", tracking.markers_file(markers, T_track_site, rng=rngs["markers"]))
@@ -188,27 +188,22 @@ def _write_npz(path: Path, **arrays) -> None:
             np.savez_compressed(f, **arrays)
 
 
-def _calibration_day(sim, day_index, scene, spec, camera, T_scan_camera0, T_site_scan, raw, head_rows, rng) -> dict:
+def _plan_calibration(sim, day_index, scene, camera, T_scan_camera0, T_site_scan, head_rows, tasks, rng) -> dict:
     """Each morning: the board on its tripod at several places in front of the parked robot, a fine
-    scan of its surroundings and a photo with the head turned towards it."""
+    scan of its surroundings and a photo with the head turned towards it (rendered as tasks)."""
     cal = sim["calibration"]
     d = sim["days"][day_index]["id"]
     out = {}
     for j, cid in enumerate(capture_ids(sim, d)):
         board, T_site_board, az, el = _place_board(scene, cal, T_site_scan, rng, j)
-        scene_j = scene.with_objects([board], seed=sim["seed"])
-        half = cal["window_deg"] / 2
-        fine = ScannerSpec(**{**spec.__dict__, "step_deg": cal["step_deg"], "azimuth_deg": (np.degrees(az) - half, np.degrees(az) + half), "elevation_deg": (np.degrees(el) - half, np.degrees(el) + half)})
         t = -CALIBRATION_LEAD_S + 120.0 * j
-        sim_scan = simulate_scan(scene_j, T_site_scan, fine, rng)
-        write_e57(raw / "calibration" / d / f"{cid}.e57", sim_scan, cid, spec=spec, gps_time_s=gps_seconds(local_time(sim, day_index, t)))
-        T_site_camera = T_site_scan @ cam.T_scan_camera_at(T_scan_camera0, az)
-        image = cam.render(scene_j, camera, T_site_camera, rng=rng)
         name = f"{cid}_p0.jpg"
-        cam.write_jpeg(raw / "calibration" / d / name, image, time_iso=local_time(sim, day_index, t + 60).isoformat(), focal_mm=sim["camera"]["focal_mm"])
         head_rows.append((cid, name, float(np.degrees(az)), t + 60))
-        corners = scene_j.chessboard_corners(board)
+        T_site_camera = T_site_scan @ cam.T_scan_camera_at(T_scan_camera0, az)
+        corners = scene.chessboard_corners(board)
         uv, inside = camera.project(se3.transform_points(se3.inverse(T_site_camera), corners))
+        photo = (name, az, local_time(sim, day_index, t + 60).isoformat())
+        tasks.append(("capture", cid, T_site_scan, T_scan_camera0, [photo], gps_seconds(local_time(sim, day_index, t)), board, az, el, d))
         out[cid] = {
             "T_site_scan": se3.to_rows(T_site_scan),
             "T_site_board": se3.to_rows(T_site_board),
@@ -218,8 +213,54 @@ def _calibration_day(sim, day_index, scene, spec, camera, T_scan_camera0, T_site
             "corners_in_photo": int(inside.sum()),
             "board": {k: board[k] for k in ("cols", "rows", "square_m")},
         }
-        log.info("%s: board at %.2f m, azimuth %.1f deg, %d points in the fine scan", cid, np.linalg.norm(T_site_board[:3, 3] - T_site_scan[:3, 3]), np.degrees(az), len(sim_scan.xyz))
     return out
+
+
+_SCENE = None  # the scene of the running campaign, inherited by forked workers
+
+
+def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) -> None:
+    """Scans, photos and calibration captures, independent of each other: run in ``workers`` processes."""
+    global _SCENE
+    _SCENE = scene
+    jobs = [(t, spec, camera, sim, raw, truth) for t in tasks]
+    if workers > 1:
+        with multiprocessing.get_context("fork").Pool(workers) as pool:
+            for done, name in enumerate(pool.imap(_run_task, jobs), 1):
+                log.info("%s written (%d/%d, %.0f s)", name, done, len(jobs), time.monotonic() - started)
+    else:
+        for done, job in enumerate(jobs, 1):
+            log.info("%s written (%d/%d, %.0f s)", _run_task(job), done, len(jobs), time.monotonic() - started)
+    _SCENE = None
+
+
+def _run_task(job) -> str:
+    task, spec, camera, sim, raw, truth = job
+    kind, pid, T_site_scan, T_scan_camera0, photos, gps_time = task[:6]
+    rng = task_rng(sim["seed"], pid)
+    scene = _SCENE
+    folder = raw / "photos" / pid
+    if kind == "capture":
+        board, az, el, day = task[6:]
+        scene = scene.with_objects([board], seed=sim["seed"])
+        half = sim["calibration"]["window_deg"] / 2
+        spec = ScannerSpec(**{**spec.__dict__, "step_deg": sim["calibration"]["step_deg"], "azimuth_deg": (np.degrees(az) - half, np.degrees(az) + half), "elevation_deg": (np.degrees(el) - half, np.degrees(el) + half)})
+        scan_path, folder = raw / "calibration" / day / f"{pid}.e57", raw / "calibration" / day
+    else:
+        scan_path = raw / "scans" / f"{pid}.e57"
+    sim_scan = simulate_scan(scene, T_site_scan, spec, rng)
+    write_e57(scan_path, sim_scan, pid, spec=spec, gps_time_s=gps_time)
+    visible = np.zeros((len(sim_scan.xyz), len(photos)), dtype=bool)
+    for k, (name, angle, time_iso) in enumerate(photos):
+        T_site_camera = T_site_scan @ cam.T_scan_camera_at(T_scan_camera0, angle)
+        image = cam.render(scene, camera, T_site_camera, rng=rng)
+        cam.write_jpeg(folder / name, image, time_iso=time_iso, focal_mm=sim["camera"]["focal_mm"])
+        if kind == "scan":
+            visible[:, k] = cam.visible_from(scene, camera, T_site_camera, sim_scan.true_site)
+    if kind == "scan":
+        _, true_rgb = scene.surface(sim_scan.true_site, sim_scan.prim)
+        _write_npz(truth / "colour" / f"{pid}.npz", rgb=true_rgb, visible=np.packbits(visible, axis=1), photos=len(photos))
+    return f"{pid}: {len(sim_scan.xyz)} points, {len(photos)} photos"
 
 
 def _place_board(scene, cal, T_site_scan, rng, j):
@@ -227,14 +268,16 @@ def _place_board(scene, cal, T_site_scan, rng, j):
     cols, rows, sq = cal["board_cols"], cal["board_rows"], cal["square_m"]
     centre_local = np.array([(cols - 1) * sq / 2, (rows - 1) * sq / 2, 0.0])
     n = max(cal["captures_per_day"], 1)
-    for _ in range(200):
-        az = np.radians(-35 + 70 * (j + rng.uniform(0.2, 0.8)) / n)
+    for attempt in range(400):
+        # First within this capture's slot of the field in front of the robot, then anywhere in it.
+        slot = (j + rng.uniform(0.1, 0.9)) / n if attempt < 100 else rng.uniform()
+        az = np.radians(-50 + 100 * slot)
         dist = rng.uniform(*cal["distance_m"])
         dir_scan = np.array([np.cos(az), np.sin(az), 0.0])
         dir_site = T_site_scan[:3, :3] @ dir_scan
         origin = T_site_scan[:3, 3]
         hit = scene.cast(origin[None], dir_site[None])
-        if not hit.t[0] > dist + 0.8:
+        if not hit.t[0] > dist + 0.6:
             continue
         centre = origin + dir_site * dist
         # Board frame: z towards the scanner (tilted a little), x horizontal, y down the board.
@@ -247,7 +290,6 @@ def _place_board(scene, cal, T_site_scan, rng, j):
         R = np.column_stack([x, y, z])
         T_site_board = se3.make(R, centre - R @ centre_local)
         board = {"type": "chessboard", "T_site_board": se3.to_rows(T_site_board), "cols": cols, "rows": rows, "square_m": sq}
-        el = float(np.arctan2(centre[2] - origin[2], np.linalg.norm(centre[:2] - origin[:2])))
         # The scan window is centred in the scanner frame: express the board direction there.
         local = se3.transform_points(se3.inverse(T_site_scan), centre[None])[0]
         return board, T_site_board, float(np.arctan2(local[1], local[0])), float(np.arctan2(local[2], np.hypot(local[0], local[1])))
