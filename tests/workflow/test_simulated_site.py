@@ -1,0 +1,45 @@
+"""The tiny simulated site through snakemake: generated on first use, imported through the real drivers."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
+pytestmark = pytest.mark.workflow
+
+
+def test_tiny_is_generated_and_everything_imported(tmp_path):
+    cmd = [SNAKEMAKE, "-s", str(REPO / "Snakefile"), "--directory", str(tmp_path), "--configfile",
+           str(REPO / "config" / "sites" / "tiny.yaml"), "--cores", "2"]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = tmp_path / "results" / "tiny"
+    scenario = json.loads((results / "truth" / "scenario.json").read_text())
+    scans = [s for day in scenario["days"].values() for s in day]
+    captures = [c for day in scenario["calibration"].values() for c in day]
+    for scan_id in scans:
+        summary = json.loads((results / "import" / f"{scan_id}.json").read_text())
+        assert summary["points"] > 100_000 and summary["grid"] == [201, 720]
+        assert summary["fields"] == ["x", "y", "z", "reflectance", "row", "column"]
+        photos = json.loads((results / "import" / "photos" / f"{scan_id}.json").read_text())
+        assert photos["count"] == 6 and all(p["width"] == 480 and p["focal_mm"] == 18 for p in photos["photos"])
+    for capture in captures:
+        assert json.loads((results / "import" / "calibration" / f"{capture}.json").read_text())["points"] > 50_000
+        assert json.loads((results / "import" / "photos" / f"{capture}.json").read_text())["count"] == 1
+    for day in scenario["days"]:
+        logs = json.loads((results / "import" / "logs" / f"{day}.json").read_text())["logs"]
+        assert sorted(logs) == ["head_angles", "imu", "stops", "wheels"]
+        assert sorted(logs["stops"]["scans"]) == sorted(scenario["days"][day])
+        assert (results / "import" / "logs" / day / "wheels.csv").is_file()
+    metrics = json.loads((results / "report" / "metrics.json").read_text())["import"]
+    assert metrics["scans"] == len(scans) and metrics["calibration_captures"] == len(captures)
+    assert metrics["photos"] == 6 * len(scans) + len(captures) and metrics["logs"] == 4
+    # Only what the robot brings home is in raw/: no ground truth there.
+    assert not any("truth" in str(p) for p in (results / "raw").rglob("*"))
+
+    again = subprocess.run(cmd + ["--dry-run"], capture_output=True, text=True)
+    assert "Nothing to be done" in again.stdout + again.stderr
