@@ -15,7 +15,8 @@ if SIMULATED:
             mem_mb=6000,
         params:
             simulation=config.get("simulation"),
-            raw_dir=f"{RESULTS}/raw",
-            truth_dir=f"{RESULTS}/truth",
+            # The folders, from the outputs (lint: no hard-coded prefixes of outputs).
+            raw_dir=lambda w, output: output.raw[0][: -len(SIM_RAW_FILES[0]) - 1],
+            truth_dir=lambda w, output: output.truth[0][: -len(SIM_TRUTH_FILES[0]) - 1],
         script:
             "../simulate.py"

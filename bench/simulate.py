@@ -1,0 +1,72 @@
+"""Benchmark: generating the simulated presets (data generation alone, no pipeline stage).
+
+    python bench/simulate.py [--workers 2] [site ...]      default: tiny demo
+
+Writes into a temporary folder and prints a table: scans, photos, files, bytes, wall and CPU time,
+peak memory. Not part of the test suite; results go to BENCHMARKS.md.
+"""
+
+import argparse
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+CHILD = """
+import json, sys, time, resource
+from scanflow.config import load_site
+from drivers.sim.simulate import simulate_campaign
+cfg = load_site(sys.argv[1])
+t = time.monotonic()
+summary = simulate_campaign(cfg["simulation"], sys.argv[2] + "/raw", sys.argv[2] + "/truth", workers=int(sys.argv[3]))
+summary["wall_s"] = time.monotonic() - t
+print(json.dumps(summary))
+"""
+
+
+def run(site: str, workers: int) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        proc = subprocess.run(
+            [sys.executable, "-c", CHILD, str(REPO / "config" / "sites" / f"{site}.yaml"), tmp, str(workers)],
+            capture_output=True, text=True, cwd=REPO,
+        )  # fmt: skip
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        if proc.returncode:
+            raise SystemExit(f"{site}: simulation failed:\n{proc.stderr[-2000:]}")
+        import json
+
+        summary = json.loads(proc.stdout.strip().splitlines()[-1])
+        files = [p for p in Path(tmp).rglob("*") if p.is_file()]
+        summary.update(
+            site=site,
+            files=len(files),
+            mbytes=sum(p.stat().st_size for p in files) / 1e6,
+            cpu_s=(after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime),
+            peak_mb=after.ru_maxrss / 1024,  # the largest child (Linux: kB)
+        )
+        return summary
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("sites", nargs="*", default=["tiny", "demo"])
+    p.add_argument("--workers", type=int, default=2)
+    args = p.parse_args()
+    rows = [run(site, args.workers) for site in args.sites]
+    print(f"# scanflow simulation benchmark - {platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+          f"{args.workers} workers, {time.strftime('%Y-%m-%d')}")
+    print("| site | scans | photos | files | MB written | wall (s) | CPU (s) | peak memory (MB) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r['site']} | {r['scans']} | {r['photos']} | {r['files']} | {r['mbytes']:.0f} | {r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['peak_mb']:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
