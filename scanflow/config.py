@@ -73,14 +73,16 @@ def _schema_check(data, schema: Path, path: Path, prefix: list) -> None:
 
 def _derive_simulated_days(config: dict, path: Path) -> None:
     """A simulated site's days come from its simulation block (drivers/sim/plan.py)."""
-    from drivers.sim.plan import derive_days
+    from drivers.sim.plan import derive_camera, derive_days
 
-    if "days" in config:
-        raise ConfigError(path, "days", "a simulated site derives its days from `simulation`; remove `days`")
+    for key in ("days", "camera"):
+        if key in config:
+            raise ConfigError(path, key, f"a simulated site derives its {key} from `simulation`; remove `{key}`")
     if not isinstance(config["simulation"], dict):
         raise ConfigError(path, "simulation", f"expected an object, got {_json_type(config['simulation'])}")
     _schema_check(config["simulation"], SIMULATION_SCHEMA, path, prefix=["simulation"])
     config["days"] = derive_days(config["simulation"])
+    config["camera"] = derive_camera(config["simulation"])
 
 
 def is_simulated(config: dict) -> bool:
@@ -212,6 +214,16 @@ def _check_sources(config: dict, path: Path) -> None:
         # A simulated site's files appear when its `simulate` rule runs; their names are still checked.
         raw_file(config, relative, path=path, where=where, must_exist=not simulated)
 
+    camera = config["camera"]
+    for k, photo in enumerate(camera.get("intrinsic_photos", {}).get("files", [])):
+        check(photo, f"camera.intrinsic_photos.files[{k}]")
+    for key in ("intrinsics", "extrinsic"):
+        if key in camera:
+            check(camera[key]["file"], f"camera.{key}.file")
+    if "intrinsic_photos" in camera and "board" not in camera:
+        raise ConfigError(path, "camera.board", "intrinsic photos need the board (cols, rows, square_m)")
+    if not config["days"] and "intrinsic_photos" not in camera:
+        raise ConfigError(path, "days", "expected at least one day (only a camera-calibration site may have none)")
     for d, day in enumerate(config["days"]):
         for s, scan in enumerate(day["scans"]):
             base = f"days[{d}].scans[{s}]"

@@ -91,6 +91,7 @@ properties:
     default: {}
     properties:
       captures_per_day: {type: integer, minimum: 0, maximum: 20, default: 3}
+      intrinsic_photos: {type: integer, minimum: 0, maximum: 60, default: 12, description: "Photos of the board held close to the camera at many places in the image, for the intrinsic calibration (day 1, before the captures)."}
       board_cols: {type: integer, minimum: 3, default: 9, description: Inner corners along the board's width.}
       board_rows: {type: integer, minimum: 3, default: 6}
       square_m: {type: number, exclusiveMinimum: 0, default: 0.08}

@@ -21,9 +21,28 @@ properties:
     description: >
       A simulated campaign instead of `days`: the `simulate` rule writes raw_dir (which must be
       results/<site>/raw) and the days, scans, photos, logs and calibration captures are derived from it.
+  camera:
+    type: object
+    additionalProperties: false
+    default: {}
+    description: >
+      The camera on the scanner head: the chessboard of its calibration photos and captures, the
+      photos for the intrinsic calibration, or calibrations given as files. (Derived on a simulated site.)
+    properties:
+      board:
+        type: object
+        additionalProperties: false
+        required: [cols, rows, square_m]
+        properties:
+          cols: {type: integer, minimum: 3, description: Inner corners along the board's width.}
+          rows: {type: integer, minimum: 3, description: Inner corners along its height.}
+          square_m: {type: number, exclusiveMinimum: 0}
+      intrinsic_photos: {$ref: "#/$defs/photo_source"}
+      intrinsics: {$ref: "#/$defs/calibration_source", description: Given intrinsics instead of calibrating.}
+      extrinsic: {$ref: "#/$defs/calibration_source", description: Given camera-scanner transform instead of calibration captures.}
   days:
     type: array
-    minItems: 1
+    minItems: 0
     description: >
       (Derived from `simulation` on a simulated site, where it must not be given.) The campaign's days in acquisition order; the first scan of the first day is the reference scan.
     items:
@@ -182,6 +201,13 @@ $defs:
     properties:
       file: {$ref: "#/$defs/relative_file"}
       driver: {enum: [wheels, imu, scan-stops, head-angles, tracking, markers]}
+  calibration_source:
+    type: object
+    additionalProperties: false
+    required: [file, driver]
+    properties:
+      file: {$ref: "#/$defs/relative_file"}
+      driver: {enum: [pjlab-intrinsic, pjlab-extrinsic, opencv-yaml]}
   pose_source:
     type: object
     additionalProperties: false

@@ -65,9 +65,18 @@ def derive_days(sim: dict) -> list[dict]:
     return days
 
 
-def raw_files(days: list[dict]) -> list[str]:
+def derive_camera(sim: dict) -> dict:
+    """The ``camera`` section of the site config: the board and the intrinsic calibration photos."""
+    cal = sim["calibration"]
+    camera = {"board": {"cols": cal["board_cols"], "rows": cal["board_rows"], "square_m": cal["square_m"]}}
+    if cal["intrinsic_photos"]:
+        camera["intrinsic_photos"] = {"files": [f"calibration/intrinsics/board_{k:02d}.jpg" for k in range(cal["intrinsic_photos"])]}
+    return camera
+
+
+def raw_files(days: list[dict], camera: dict | None = None) -> list[str]:
     """Every raw file the simulation writes (relative to raw_dir), for the `simulate` rule's outputs."""
-    files: list[str] = []
+    files: list[str] = list((camera or {}).get("intrinsic_photos", {}).get("files", []))
     for day in days:
         for scan in day["scans"] + day["calibration"]:
             files.append(scan["scan"]["file"])

@@ -73,7 +73,7 @@ def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, wor
     started = time.monotonic()
     raw, truth = Path(raw_dir), Path(truth_dir)
     day_ids = [d["id"] for d in sim["days"]]
-    rngs = _streams(sim["seed"], ["scene", "tracking", "markers"] + [f"{d}/{k}" for d in day_ids for k in ("camera", "robot", "encoder", "imu", "tracking", "calibration")])
+    rngs = _streams(sim["seed"], ["scene", "tracking", "markers", "intrinsics"] + [f"{d}/{k}" for d in day_ids for k in ("camera", "robot", "encoder", "imu", "tracking", "calibration")])
     scene = build_scene(sim["scene"], seed=sim["seed"])
     log.info("scene: %d rooms, thinnest wall %.2f m, built in %.1f s", len(scene.rooms), scene.thinnest_wall_m, time.monotonic() - started)
     _check_positions(scene, sim)
@@ -124,6 +124,8 @@ def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, wor
             tasks.append(("scan", sid, T_site_scan, T_scan_camera0, photos, gps_seconds(local_time(sim, day_index, t0 + SCAN_START_S))))
             n_photos_total += len(photos)
 
+        if day_index == 0 and sim["calibration"]["intrinsic_photos"]:
+            calibration_truth["intrinsics"] = _plan_intrinsic_photos(sim, scene, camera, robot_pose(*start) @ T_robot_scan, T_scan_camera0, tasks, rngs["intrinsics"])
         calibration_truth[d] = _plan_calibration(sim, day_index, scene, camera, T_scan_camera0, robot_pose(*start) @ T_robot_scan, head_rows, tasks, rngs[f"{d}/calibration"])
         cam.write_head_angle_log(raw / "logs" / d / "head_angles.csv", sorted(head_rows, key=lambda r: r[3]))
         if tracking_on:
@@ -188,6 +190,46 @@ def _write_npz(path: Path, **arrays) -> None:
             np.savez_compressed(f, **arrays)
 
 
+def _plan_intrinsic_photos(sim, scene, camera, T_site_scan, T_scan_camera0, tasks, rng) -> dict:
+    """Photos of the board close to the camera, filling 35-50 % of the image width, tilted, at places
+    spread over the image (a 4 x 3 grid of targets) so that its corners reach the image's edges:
+    what an intrinsic calibration needs to see the distortion."""
+    cal = sim["calibration"]
+    board_spec = {"type": "chessboard", "cols": cal["board_cols"], "rows": cal["board_rows"], "square_m": cal["square_m"]}
+    centre_local = np.array([(cal["board_cols"] - 1) * cal["square_m"] / 2, (cal["board_rows"] - 1) * cal["square_m"] / 2, 0.0])
+    board_w = (cal["board_cols"] + 1) * cal["square_m"]
+    out = {}
+    for k in range(cal["intrinsic_photos"]):
+        gx, gy = k % 4, (k // 4) % 3
+        for attempt in range(300):
+            angle = 2 * np.pi * (k + rng.uniform()) / cal["intrinsic_photos"] if attempt < 150 else rng.uniform(0, 2 * np.pi)
+            T_site_camera = T_site_scan @ cam.T_scan_camera_at(T_scan_camera0, angle)
+            target = np.array([[(0.28 + 0.44 * (gx + rng.uniform()) / 4) * camera.width, (0.3 + 0.4 * (gy + rng.uniform()) / 3) * camera.height]])
+            ray = np.append(camera.undistort_pixels(target)[0], 1.0)
+            ray /= np.linalg.norm(ray)
+            centre_cam = ray * camera.fx * board_w / (rng.uniform(0.35, 0.5) * camera.width)
+            # Facing the camera, then tilted by 10-40 degrees about an axis in the board's plane.
+            z = -ray
+            x = np.cross([0.0, -1.0, 0.0], z)
+            x /= np.linalg.norm(x)
+            R = np.column_stack([x, np.cross(z, x), z])
+            axis = R @ np.append(rng.normal(size=2), 0.0)
+            R = se3.from_axis_angle(axis, np.radians(rng.uniform(10, 40)))[:3, :3] @ R
+            T_camera_board = se3.make(R, centre_cam - R @ centre_local)
+            board = dict(board_spec, T_site_board=se3.to_rows(T_site_camera @ T_camera_board))
+            outline = _board_outline(board)
+            uv, inside = camera.project(se3.transform_points(se3.inverse(T_site_camera), outline))
+            if inside.all() and _unobstructed(scene, outline, [T_site_camera[:3, 3]]):
+                break
+        else:
+            raise ValueError(f"calibration: found no free place for intrinsic photo {k} in front of the camera")
+        name = f"board_{k:02d}.jpg"
+        t = -CALIBRATION_LEAD_S - 900.0 + 20.0 * k
+        tasks.append(("intrinsic", name, T_site_camera, board, local_time(sim, 0, t).isoformat()))
+        out[name] = {"T_camera_board": se3.to_rows(T_camera_board), "corners_px": uv[: cal["board_cols"] * cal["board_rows"]].tolist()}
+    return out
+
+
 def _plan_calibration(sim, day_index, scene, camera, T_scan_camera0, T_site_scan, head_rows, tasks, rng) -> dict:
     """Each morning: the board on its tripod at several places in front of the parked robot, a fine
     scan of its surroundings and a photo with the head turned towards it (rendered as tasks)."""
@@ -195,7 +237,9 @@ def _plan_calibration(sim, day_index, scene, camera, T_scan_camera0, T_site_scan
     d = sim["days"][day_index]["id"]
     out = {}
     for j, cid in enumerate(capture_ids(sim, d)):
-        board, T_site_board, az, el = _place_board(scene, cal, T_site_scan, rng, j)
+        # The camera centre once the head has turned to azimuth az (the board must be in its view too).
+        camera_at = lambda az: (T_site_scan @ cam.T_scan_camera_at(T_scan_camera0, az))[:3, 3]  # noqa: E731
+        board, T_site_board, az, el = _place_board(scene, cal, T_site_scan, rng, j, viewpoints=[camera_at])
         t = -CALIBRATION_LEAD_S + 120.0 * j
         name = f"{cid}_p0.jpg"
         head_rows.append((cid, name, float(np.degrees(az)), t + 60))
@@ -236,6 +280,11 @@ def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) ->
 
 def _run_task(job) -> str:
     task, spec, camera, sim, raw, truth = job
+    if task[0] == "intrinsic":
+        _, name, T_site_camera, board, time_iso = task
+        image = cam.render(_SCENE.with_objects([board], seed=sim["seed"]), camera, T_site_camera, rng=task_rng(sim["seed"], name))
+        cam.write_jpeg(raw / "calibration" / "intrinsics" / name, image, time_iso=time_iso, focal_mm=sim["camera"]["focal_mm"])
+        return f"intrinsic calibration photo {name}"
     kind, pid, T_site_scan, T_scan_camera0, photos, gps_time = task[:6]
     rng = task_rng(sim["seed"], pid)
     scene = _SCENE
@@ -263,8 +312,31 @@ def _run_task(job) -> str:
     return f"{pid}: {len(sim_scan.xyz)} points, {len(photos)} photos"
 
 
-def _place_board(scene, cal, T_site_scan, rng, j):
-    """A board pose facing the scanner with free space around it; (object, T_site_board, az, el)."""
+def _unobstructed(scene, points: np.ndarray, viewpoints) -> bool:
+    """Nothing of the scene lies between any viewpoint and any of ``points`` (the board is not in ``scene``)."""
+    for origin in viewpoints:
+        vec = points - origin
+        dist = np.linalg.norm(vec, axis=1)
+        hits = scene.cast(np.broadcast_to(origin, vec.shape), vec / dist[:, None])
+        if np.any(hits.t < dist + 0.05):  # also keeps the board 5 cm clear of anything behind it
+            return False
+    return True
+
+
+def _board_outline(board: dict) -> np.ndarray:
+    """Inner corners plus the four outer corners of the board, in the site frame."""
+    from drivers.sim.scene import chessboard_corners
+
+    corners = chessboard_corners(board)
+    T = np.asarray(board["T_site_board"], dtype=float)
+    sq, cols, rows = board["square_m"], board["cols"], board["rows"]
+    outer = np.array([[-sq, -sq, 0], [cols * sq, -sq, 0], [-sq, rows * sq, 0], [cols * sq, rows * sq, 0]], dtype=float)
+    return np.vstack([corners, se3.transform_points(T, outer)])
+
+
+def _place_board(scene, cal, T_site_scan, rng, j, viewpoints=()):
+    """A board pose facing the scanner, fully in view of the scanner and ``viewpoints`` (the camera
+    centres that will photograph it) with free space behind it; (object, T_site_board, az, el)."""
     cols, rows, sq = cal["board_cols"], cal["board_rows"], cal["square_m"]
     centre_local = np.array([(cols - 1) * sq / 2, (rows - 1) * sq / 2, 0.0])
     n = max(cal["captures_per_day"], 1)
@@ -290,6 +362,8 @@ def _place_board(scene, cal, T_site_scan, rng, j):
         R = np.column_stack([x, y, z])
         T_site_board = se3.make(R, centre - R @ centre_local)
         board = {"type": "chessboard", "T_site_board": se3.to_rows(T_site_board), "cols": cols, "rows": rows, "square_m": sq}
+        if not _unobstructed(scene, _board_outline(board), [origin, *[v(az) for v in viewpoints]]):
+            continue
         # The scan window is centred in the scanner frame: express the board direction there.
         local = se3.transform_points(se3.inverse(T_site_scan), centre[None])[0]
         return board, T_site_board, float(np.arctan2(local[1], local[0])), float(np.arctan2(local[2], np.hypot(local[0], local[1])))

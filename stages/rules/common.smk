@@ -55,7 +55,7 @@ SIMULATED = "simulation" in config
 if SIMULATED:
     from drivers.sim.plan import raw_files, truth_files
 
-    SIM_RAW_FILES = raw_files(config["days"])
+    SIM_RAW_FILES = raw_files(config["days"], config["camera"])
     SIM_TRUTH_FILES = truth_files(
         config["days"], config["simulation"]["tracking"]["enabled"]
     )
