@@ -48,7 +48,7 @@ def test_another_seed_changes_the_data(tiny, tmp_path):
 def test_writes_exactly_the_declared_files(tiny):
     config, out = tiny
     raw = {str(p.relative_to(out / "a" / "raw")) for p in (out / "a" / "raw").rglob("*") if p.is_file()}
-    assert raw == set(raw_files(config["days"]))
+    assert raw == set(raw_files(config["days"], config["camera"]))
     truth = {str(p.relative_to(out / "a" / "truth")) for p in (out / "a" / "truth").rglob("*") if p.is_file()}
     assert truth == set(truth_files(config["days"], tracking=False))
 
