@@ -15,14 +15,28 @@ from scanflow.files import sha256, write_json
 from scanflow.stage import main
 
 
-def import_photos(photos: list[str], names: list[str], head_angle_log: str, position_id: str, day: str, out_summary: str) -> None:
-    """``photos`` are the files, ``names`` their names relative to raw_dir (recorded instead of paths)."""
+def import_photos(
+    photos: list[str],
+    names: list[str],
+    head_angle_log: str | None,
+    position_id: str,
+    day: str,
+    out_summary: str,
+    require_exif: bool = True,
+) -> None:
+    """``photos`` are the files, ``names`` their names relative to raw_dir (recorded instead of paths).
+
+    Without a head-angle log (a fixed camera, e.g. a lidar-camera pair) every head angle is 0.
+    """
     log = logging.getLogger("scanflow.import_photos")
-    angles = head_angles.read(head_angle_log)
-    mine = {photo_name: angle for photo_name, angle, _ in angles.get(position_id, [])}
+    if head_angle_log is None:
+        mine = {Path(n).name: 0.0 for n in names}
+    else:
+        angles = head_angles.read(head_angle_log)
+        mine = {photo_name: angle for photo_name, angle, _ in angles.get(position_id, [])}
     entries = []
     for path, name in zip(photos, names):
-        image = photo.read(path)
+        image = photo.read(path, require_exif=require_exif)
         key = Path(name).name
         if key not in mine:
             raise DriverError(head_angle_log, None, f"no head angle for photo {key!r} of {position_id}")
@@ -49,7 +63,8 @@ def import_photos(photos: list[str], names: list[str], head_angle_log: str, posi
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stages/import_photos.py", description=__doc__.splitlines()[0])
     p.add_argument("photos", nargs="+", help="JPEG files of one position")
-    p.add_argument("--head-angle-log", required=True, help="the day's head-angle log (logs/<day>/head_angles.csv)")
+    p.add_argument("--head-angle-log", help="the day's head-angle log (logs/<day>/head_angles.csv); none: angles 0")
+    p.add_argument("--no-exif", dest="require_exif", action="store_false", help="images without EXIF (driver image)")
     p.add_argument("--id", dest="position_id", required=True, help="scan or capture id")
     p.add_argument("--day", required=True)
     p.add_argument("--out-summary", required=True)
@@ -64,7 +79,8 @@ def _from_snakemake(smk) -> dict:
     return dict(
         photos=list(smk.input.photos),
         names=list(smk.params.names),
-        head_angle_log=smk.input.head_angles,
+        head_angle_log=smk.input.get("head_angles"),
+        require_exif=smk.params.require_exif,
         position_id=smk.params.position_id,
         day=smk.params.day,
         out_summary=smk.output.summary,

@@ -193,7 +193,10 @@ $defs:
     description: The photos taken at this position (camera on the scanner head), JPEG with EXIF.
     properties:
       files: {type: array, minItems: 1, items: {$ref: "#/$defs/relative_file"}}
-      driver: {enum: [jpeg-exif], default: jpeg-exif}
+      driver:
+        enum: [jpeg-exif, image]
+        default: jpeg-exif
+        description: "jpeg-exif: photos from the camera with EXIF time and focal length; image: any image without EXIF (e.g. a PNG of a calibration set)."
   log_source:
     type: object
     additionalProperties: false
@@ -207,7 +210,7 @@ $defs:
     required: [file, driver]
     properties:
       file: {$ref: "#/$defs/relative_file"}
-      driver: {enum: [pjlab-intrinsic, pjlab-extrinsic, opencv-yaml]}
+      driver: {enum: [pjlab-intrinsic, pjlab-extrinsic]}
   pose_source:
     type: object
     additionalProperties: false

@@ -113,10 +113,11 @@ def capture_inputs(wildcards):
 def photo_inputs(wildcards):
     """The photos of one position and the day's head-angle log."""
     position = POSITIONS[wildcards.position]
-    return {
-        "photos": [raw(f) for f in position["photos"]["files"]],
-        "head_angles": raw(DAYS[position["day"]]["logs"]["head_angles"]["file"]),
-    }
+    files = {"photos": [raw(f) for f in position["photos"]["files"]]}
+    logs = DAYS[position["day"]]["logs"]
+    if "head_angles" in logs:
+        files["head_angles"] = raw(logs["head_angles"]["file"])
+    return files
 
 
 def log_inputs(wildcards):

@@ -55,6 +55,7 @@ rule import_photos:
     params:
         names=lambda w: POSITIONS[w.position]["photos"]["files"],
         position_id=lambda w: w.position,
+        require_exif=lambda w: POSITIONS[w.position]["photos"]["driver"] == "jpeg-exif",
         day=lambda w: POSITIONS[w.position]["day"],
     script:
         "../import_photos.py"
