@@ -1,5 +1,5 @@
 # demo: the embedded demo site. A simulated small Roman house (atrium with columns, tablinum,
-# cubiculum), 6 scans over 2 days, photos 1600 px wide, wheel encoders, IMU and the tracking system,
+# cubiculum), 7 scans over 2 days, photos 1600 px wide, wheel encoders, IMU and the tracking system,
 # 3 calibration captures a day. `make demo` generates its raw data through the simulate rule.
 site:
   id: demo
@@ -50,20 +50,23 @@ simulation:
   scanner: {step_deg: 0.25}
   camera: {width_px: 1600, photos_per_scan: 6}
   robot:
-    start: [0.8, 3.0, 0]
+    start: [0.8, 5.0, 0]
     slippery:
       - {x: [9.0, 12.5], y: [1.0, 2.6], slip: 0.15}
   tracking: {enabled: true}
   calibration: {captures_per_day: 3, step_deg: 0.05}
   unregistrable_pairs: []
+  # Every move through a door puts a scan about 1 m from the wall on each side, in line with the door:
+  # consecutive scans must overlap for sequential registration.
   days:
     - id: day1
       scans:
         - {id: scan000, at: [1.5, 3.0, 0]}
-        - {id: scan001, at: [4.0, 5.0, 20]}
-        - {id: scan002, at: [6.8, 3.0, -10]}
+        - {id: scan001, at: [4.0, 3.0, 20]}
+        - {id: scan002, at: [7.0, 3.0, -10]}
+        - {id: scan003, at: [9.3, 3.0, 180]}
     - id: day2
       scans:
-        - {id: scan003, at: [10.5, 3.0, 180]}
-        - {id: scan004, at: [11.8, 1.6, 135]}
-        - {id: scan005, at: [2.5, 8.2, -90]}
+        - {id: scan004, at: [5.5, 5.0, 0]}
+        - {id: scan005, at: [2.5, 5.0, 90]}
+        - {id: scan006, at: [2.5, 7.3, -90]}
