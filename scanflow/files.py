@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
@@ -47,3 +48,12 @@ def read_json(path: str | Path):
         raise ScanflowError(path, None, "file not found") from None
     except json.JSONDecodeError as e:
         raise ScanflowError(path, f"line {e.lineno} column {e.colno}", f"invalid JSON: {e.msg}") from None
+
+
+def sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file, read in 1 MB blocks (raw scans can be large)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -7,6 +7,7 @@ field, the stage's outputs are removed (nothing half-written survives), and the 
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 from pathlib import Path
 from typing import Callable
@@ -30,8 +31,9 @@ def main(
     ``outputs`` names the keyword arguments that are output paths (removed on failure).
     """
     if smk is not None:
-        kwargs = from_snakemake(smk)
         log_file = smk.log[0] if len(smk.log) else None
+        setup(name, log_file)  # before reading the job, so that even that failure is in the log
+        kwargs = from_snakemake(smk)
     else:
         parser = build_parser()  # only here: under Snakemake the script's docstring is not first
         parser.add_argument("--log", help="also write the log to this file")
@@ -45,8 +47,11 @@ def main(
     except ScanflowError as e:
         log.error(e.one_line())
         for key in outputs:
-            for path in _paths(kwargs.get(key)):
-                Path(path).unlink(missing_ok=True)
+            for path in map(Path, _paths(kwargs.get(key))):
+                if path.is_dir():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink(missing_ok=True)
         sys.exit(2)
 
 
