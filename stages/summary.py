@@ -99,7 +99,7 @@ def _from_snakemake(smk) -> dict:
         capture_summaries=list(i.captures),
         log_summaries=list(i.logs),
         intrinsics=i.get("intrinsics"),
-        extrinsics=dict(zip(smk.params.extrinsic_days, i.get("extrinsics", []))),
+        extrinsics=dict(zip(getattr(smk.params, "extrinsic_days", []), i.get("extrinsics", []))),
         colour_summaries=list(i.get("colour", [])),
         evaluation=i.get("evaluation"),
     )
