@@ -21,6 +21,7 @@ _READERS = {
     "ptx": ("ptx", "read"),
     "ply": ("ply", "read"),
     "ascii": ("ascii_points", "read"),
+    "pcd": ("pcd", "read"),
 }
 SCAN_DRIVERS = tuple(_READERS)
 

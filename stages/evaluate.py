@@ -113,7 +113,7 @@ def _from_snakemake(smk) -> dict:
         out_evaluation=smk.output.evaluation,
         truth_cameras=i.get("truth_cameras"),
         extrinsics=dict(zip(smk.params.extrinsic_days, i.get("extrinsics", []))),
-        single_extrinsic=i.get("single_extrinsic"),
+        single_extrinsic=(list(i.get("single_extrinsic", [])) or [None])[0],
         intrinsics=i.get("intrinsics"),
         truth_colour=list(i.get("truth_colour", [])),
         colour_choices=list(i.get("colour_choices", [])),

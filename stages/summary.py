@@ -43,8 +43,9 @@ def colour_section(summaries: list[str]) -> dict:
     entries = [read_json(p) for p in summaries]
     total = {k: int(sum(e[k] for e in entries)) for k in ("points", "coloured", "hidden", "seen_by_no_photo")}
     seconds = float(sum(e["stage_seconds"] for e in entries))
-    tests = float(sum(e["tests_per_second"] * e["stage_seconds"] for e in entries))
-    return total | {"stage_seconds": seconds, "tests_per_second": tests / seconds if seconds else None}
+    visibility_s = float(sum(e.get("visibility_seconds", 0.0) for e in entries))
+    tests = float(sum(e.get("tests", 0) for e in entries))
+    return total | {"stage_seconds": seconds, "tests_per_second": tests / visibility_s if visibility_s else None}
 
 
 def summarise(

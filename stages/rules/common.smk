@@ -128,3 +128,49 @@ def log_inputs(wildcards):
 def day_positions(day_id):
     day = DAYS[day_id]
     return [s["id"] for s in day["scans"] + day["calibration"] if "photos" in s]
+
+
+# The camera chain: which stages this site has.
+CAMERA = config["camera"]
+INTRINSICS_FROM = (
+    "chessboard"
+    if "intrinsic_photos" in CAMERA
+    else "given" if "intrinsics" in CAMERA else None
+)
+EXTRINSIC_GIVEN = "extrinsic" in CAMERA
+CALIBRATION_DAYS = [d for d in DAY_IDS if DAYS[d]["calibration"]]
+EXTRINSIC_DAYS = DAY_IDS if EXTRINSIC_GIVEN else CALIBRATION_DAYS
+COLOUR_SCAN_IDS = [
+    s
+    for s in SCAN_IDS
+    if INTRINSICS_FROM and "photos" in SCANS[s] and SCANS[s]["day"] in EXTRINSIC_DAYS
+]
+SINGLE_CALIBRATION = len(CALIBRATION_DAYS) > 1 and not EXTRINSIC_GIVEN
+TRUTH = f"{RESULTS}/truth"
+
+
+def summary_inputs(wildcards):
+    """Each stage's own figures, where the stage exists for this site."""
+    files = {}
+    if INTRINSICS_FROM:
+        files["intrinsics"] = f"{RESULTS}/camera/intrinsics.json"
+        files["extrinsics"] = expand(
+            f"{RESULTS}/camera/extrinsics/{{day}}.json", day=EXTRINSIC_DAYS
+        )
+    if COLOUR_SCAN_IDS:
+        files["colour"] = expand(
+            f"{RESULTS}/colour/{{scan}}.json", scan=COLOUR_SCAN_IDS
+        )
+    if SIMULATED:
+        files["evaluation"] = f"{RESULTS}/evaluate/evaluation.json"
+    return files
+
+
+def capture_files(days, kind):
+    """Imported scans, raw photos or photo summaries of the calibration captures of ``days``."""
+    ids = [c for d in days for c in (x["id"] for x in DAYS[d]["calibration"])]
+    if kind == "scan":
+        return [f"{RESULTS}/import/calibration/{c}.ply" for c in ids]
+    if kind == "summary":
+        return [f"{RESULTS}/import/photos/{c}.json" for c in ids]
+    return [raw(CAPTURES[c]["photos"]["files"][0]) for c in ids]

@@ -1,5 +1,6 @@
 rule summary:
     input:
+        unpack(summary_inputs),
         imports=expand(f"{RESULTS}/import/{{scan}}.json", scan=SCAN_IDS),
         photos=expand(f"{RESULTS}/import/photos/{{position}}.json", position=PHOTO_IDS),
         captures=expand(
@@ -13,5 +14,7 @@ rule summary:
     conda:
         ENV
     threads: 1
+    params:
+        extrinsic_days=EXTRINSIC_DAYS if INTRINSICS_FROM else [],
     script:
         "../summary.py"
