@@ -123,7 +123,8 @@ simulation:
       - {type: statue, at: [-16.5, 7.0], size: [0.8, 0.8, 2.2]}
       - {type: statue, at: [37.5, 11.5], size: [0.8, 0.8, 2.0]}
   scanner: {step_deg: 0.25}
-  camera: {width_px: 1600, photos_per_scan: 6}
+  # 1280 px photos (not the demo's 1600) keep the 59-scan campaign's generation well under 15 minutes on 2 cores.
+  camera: {width_px: 1280, photos_per_scan: 6}
   robot:
     # In the court's west half facing east: 4 m of clear floor for the calibration board.
     start: [4.0, 7.0, 0]

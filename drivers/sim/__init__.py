@@ -18,3 +18,15 @@ The scene protocol every module relies on::
                                                            normal (N,3))
     scene.surface(points (N,3), prim (N,)) -> (reflectance (N,) float in [0,1], rgb (N,3) uint8)
 """
+
+
+def params_from_dict(cls, values: dict | None, what: str):
+    """A parameter dataclass from a config mapping; unknown keys are refused (ValueError naming them)."""
+    import dataclasses
+
+    values = dict(values or {})
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown {what} parameter(s) {', '.join(unknown)}; expected one of: {', '.join(sorted(known))}")
+    return cls(**values)

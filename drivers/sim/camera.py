@@ -1,13 +1,8 @@
 """The camera on the scanner head (Canon EOS 1000D + EF-S 18-55 mm at 18 mm, SENSORS.md): a distorted
 pinhole camera, rendered photos, JPEG files with EXIF, and the truth of which photo sees which point.
 
-Conventions:
-- Camera frame as OpenCV: x right, y down, z forward. Pixels as OpenCV: the centre of the top-left
-  pixel is (0, 0), column u, row v. COLMAP puts that centre at (0.5, 0.5); :meth:`Camera.to_dict`
-  writes its ``params`` in COLMAP's convention and ``cx``/``cy`` in OpenCV's (both say so).
-- Distortion as OpenCV's 5-parameter model (k1, k2, p1, p2, k3) = COLMAP's FULL_OPENCV with
-  k4 = k5 = k6 = 0.
-- The head rotates about the scanner's z axis: ``T_scan_camera(a) = Rz(a) @ T_scan_camera0``.
+The camera model and its conventions (OpenCV frames and distortion, COLMAP pixel params, the head
+rotating about the scanner's z axis) are in scanflow/camera.py.
 """
 
 from __future__ import annotations

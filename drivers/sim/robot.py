@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers import csv_log, imu as imu_driver, scan_stops as stops_driver, wheels as wheels_driver
+from drivers.sim import params_from_dict
 
 DOOR_CLEARANCE_M = 0.6
 _TOL = 1e-9
@@ -55,14 +56,7 @@ class RobotParams:
     @classmethod
     def from_dict(cls, values: dict | None) -> "RobotParams":
         """Parameters from a config mapping; unknown keys are refused (ValueError naming them)."""
-        values = dict(values or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown robot parameter(s) {', '.join(unknown)}; expected one of: {', '.join(sorted(known))}"
-            )
-        return cls(**values)
+        return params_from_dict(cls, values, "robot")
 
 
 # ---------------------------------------------------------------------------------------------- routes

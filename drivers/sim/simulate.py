@@ -34,6 +34,8 @@ SCAN_START_S = 3.0  # the scan starts this long after the robot stopped
 PHOTO_START_S = 40.0  # the head has turned back: photos from here, one every PHOTO_EVERY_S
 PHOTO_EVERY_S = 3.0
 CALIBRATION_LEAD_S = 1200.0  # calibration captures happen before the day's run starts (t < 0)
+INTRINSIC_TILT_DEG = (25.0, 50.0)  # tilt of the board in the intrinsic calibration photos
+INTRINSIC_FILL = (0.5, 0.7)  # share of the image width the board covers
 ROBOT_KEYS = set(robot.RobotParams.__dataclass_fields__)
 
 
@@ -191,7 +193,7 @@ def _write_npz(path: Path, **arrays) -> None:
 
 
 def _plan_intrinsic_photos(sim, scene, camera, T_site_scan, T_scan_camera0, tasks, rng) -> dict:
-    """Photos of the board close to the camera, filling 35-50 % of the image width, tilted, at places
+    """Photos of the board close to the camera, filling 50-70 % of the image width, tilted 25-50 degrees, at places
     spread over the image (a 4 x 3 grid of targets) so that its corners reach the image's edges:
     what an intrinsic calibration needs to see the distortion."""
     cal = sim["calibration"]
@@ -207,14 +209,14 @@ def _plan_intrinsic_photos(sim, scene, camera, T_site_scan, T_scan_camera0, task
             target = np.array([[(0.28 + 0.44 * (gx + rng.uniform()) / 4) * camera.width, (0.3 + 0.4 * (gy + rng.uniform()) / 3) * camera.height]])
             ray = np.append(camera.undistort_pixels(target)[0], 1.0)
             ray /= np.linalg.norm(ray)
-            centre_cam = ray * camera.fx * board_w / (rng.uniform(0.35, 0.5) * camera.width)
+            centre_cam = ray * camera.fx * board_w / (rng.uniform(*INTRINSIC_FILL) * camera.width)
             # Facing the camera, then tilted by 10-40 degrees about an axis in the board's plane.
             z = -ray
             x = np.cross([0.0, -1.0, 0.0], z)
             x /= np.linalg.norm(x)
             R = np.column_stack([x, np.cross(z, x), z])
             axis = R @ np.append(rng.normal(size=2), 0.0)
-            R = se3.from_axis_angle(axis, np.radians(rng.uniform(10, 40)))[:3, :3] @ R
+            R = se3.from_axis_angle(axis, np.radians(rng.uniform(*INTRINSIC_TILT_DEG)))[:3, :3] @ R
             T_camera_board = se3.make(R, centre_cam - R @ centre_local)
             board = dict(board_spec, T_site_board=se3.to_rows(T_site_camera @ T_camera_board))
             outline = _board_outline(board)

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers import csv_log, tracking_log as tracking_driver
+from drivers.sim import params_from_dict
 from scanflow import se3
 
 
@@ -37,14 +38,7 @@ class TrackingParams:
     @classmethod
     def from_dict(cls, values: dict | None) -> "TrackingParams":
         """Parameters from a config mapping; unknown keys are refused (ValueError naming them)."""
-        values = dict(values or {})
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(
-                f"unknown tracking parameter(s) {', '.join(unknown)}; expected one of: {', '.join(sorted(known))}"
-            )
-        return cls(**values)
+        return params_from_dict(cls, values, "tracking")
 
 
 def default_T_scan_sensor() -> np.ndarray:
