@@ -334,7 +334,7 @@ def test_garden_house():
     config, sim, scene = preset("garden-house")
     assert [len(d["scans"]) for d in sim["days"]] == [6, 16, 16, 15, 6]
     assert len(config["days"]) == 5 and sum(len(d["scans"]) for d in config["days"]) == 59
-    assert sim["scanner"]["step_deg"] == 0.25 and sim["camera"]["width_px"] == 1600
+    assert sim["scanner"]["step_deg"] == 0.25 and sim["camera"]["width_px"] == 1280
     assert sim["camera"]["photos_per_scan"] == 6 and sim["calibration"]["captures_per_day"] == 3
     assert not sim["tracking"]["enabled"] and "start" in sim["robot"]
     indoor = [r for r in scene.rooms if not r["outdoor"]]
