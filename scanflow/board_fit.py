@@ -84,8 +84,12 @@ def fit_board_file(path: str | Path, cols: int, rows: int, square_m: float, **op
 
     scan = read_scan(path)
     if scan.reflectance is None:
-        raise ScanflowError(path, "reflectance", "the calibration scan has no reflectance: the board's pattern cannot be seen")
-    return fit_board(scan.xyz, scan.reflectance, cols, rows, square_m, row=scan.row, column=scan.column, source=str(path), **options)
+        raise ScanflowError(
+            path, "reflectance", "the calibration scan has no reflectance: the board's pattern cannot be seen"
+        )
+    return fit_board(
+        scan.xyz, scan.reflectance, cols, rows, square_m, row=scan.row, column=scan.column, source=str(path), **options
+    )
 
 
 def fit_board(
@@ -133,7 +137,11 @@ def fit_board(
     for plane_index in range(max_planes):
         if remaining.size < 100:
             break
-        sample = remaining if remaining.size <= RANSAC_SAMPLE else np.sort(rs.choice(remaining, RANSAC_SAMPLE, replace=False))
+        sample = (
+            remaining
+            if remaining.size <= RANSAC_SAMPLE
+            else np.sort(rs.choice(remaining, RANSAC_SAMPLE, replace=False))
+        )
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[sample]))
         model, _ = pcd.segment_plane(distance_threshold=distance_m, ransac_n=3, num_iterations=1000)
         n = np.asarray(model[:3], dtype=float)
@@ -151,7 +159,21 @@ def fit_board(
             tried.append(f"plane {plane_index}: {extent[0]:.2f} x {extent[1]:.2f} m")
             continue
         try:
-            return _fit_piece(xyz, refl, piece, cols, rows, square_m, margin_m, distance_m, pixel_m, plane_index, extent, refine_pattern, keep_raster)
+            return _fit_piece(
+                xyz,
+                refl,
+                piece,
+                cols,
+                rows,
+                square_m,
+                margin_m,
+                distance_m,
+                pixel_m,
+                plane_index,
+                extent,
+                refine_pattern,
+                keep_raster,
+            )
         except _NotABoard as e:
             tried.append(f"plane {plane_index}: {extent[0]:.2f} x {extent[1]:.2f} m, {e}")
     raise BoardNotFound(
@@ -166,8 +188,8 @@ class _NotABoard(Exception):
 
 
 def _largest_piece(xyz, pts, row, column, distance_m) -> np.ndarray:
-    """The largest connected piece of a plane's inliers: 8-neighbours in the scanner grid (a 3D gap
-    of more than 5 cm between grid neighbours cuts them), or DBSCAN without a grid."""
+    """The largest connected piece of a plane's inliers: 8-neighbours in the scanner grid, or DBSCAN
+    (4x the point spacing) for a scan without a grid."""
     if pts.size == 0:
         return pts
     if row is not None and column is not None:
@@ -209,9 +231,10 @@ def _matches_board(extent, pattern) -> bool:
     return bool(np.all(extent >= 0.9 * pattern) and np.all(extent <= pattern + 0.4))
 
 
-def _fit_piece(xyz, refl, piece, cols, rows, sq, margin_m, distance_m, pixel_m, plane_index, extent, refine_pattern, keep_raster) -> BoardFit:
+def _fit_piece(
+    xyz, refl, piece, cols, rows, sq, margin_m, distance_m, pixel_m, plane_index, extent, refine_pattern, keep_raster
+) -> BoardFit:
     import open3d as o3d
-    from scipy.interpolate import LinearNDInterpolator
 
     p = xyz[piece]
     # -- the plane: least squares over the piece, two rounds of trimming
@@ -240,8 +263,10 @@ def _fit_piece(xyz, refl, piece, cols, rows, sq, margin_m, distance_m, pixel_m, 
         size = hi - lo
     else:
         size = np.array([(cols + 1) * sq, (rows + 1) * sq]) + 2 * margin_m
-    step = max(0.005, float(np.sqrt(size[0] * size[1] / 40000)))
-    gx, gy = np.meshgrid(np.arange(-size[0] / 2, size[0] / 2 + 1e-9, step), np.arange(-size[1] / 2, size[1] / 2 + 1e-9, step))
+    step = max(0.005, float(np.sqrt(size[0] * size[1] / 10000)))
+    gx, gy = np.meshgrid(
+        np.arange(-size[0] / 2, size[0] / 2 + 1e-9, step), np.arange(-size[1] / 2, size[1] / 2 + 1e-9, step)
+    )
     model = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
     T0 = se3.make(np.column_stack([e1, e2, normal]), centre + mid[0] * e1 + mid[1] * e2)
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model))
@@ -272,9 +297,8 @@ def _fit_piece(xyz, refl, piece, cols, rows, sq, margin_m, distance_m, pixel_m, 
     if not hi_r - lo_r > 1e-6:
         raise _NotABoard("flat reflectance: no pattern")
     bg = float(hi_r)  # beyond the face: white, the quiet zone the detector wants
-    interp = LinearNDInterpolator(uv, r, fill_value=bg)
-    px, py = np.meshgrid(np.arange(w), np.arange(h))
-    img = interp(x0 + px * pixel_m, y0 + py * pixel_m)
+    spacing = float(np.sqrt(np.prod(hi - lo) / len(uv)))  # the points' spacing on the face
+    img = _splat(uv, r, x0, y0, w, h, pixel_m, max(0.6, 0.6 * spacing / pixel_m), bg)
     gray = np.clip((img - lo_r) / (hi_r - lo_r) * 255.0, 0, 255).astype(np.uint8)
     found = detect_corners(gray, cols, rows)
     if found is None:
@@ -305,7 +329,7 @@ def _fit_piece(xyz, refl, piece, cols, rows, sq, margin_m, distance_m, pixel_m, 
         T_new = _fit_pattern(p, r, T_scan_board, cols, rows, sq)
         new = se3.transform_points(T_new, obj)
         pattern_shift = float(np.sqrt(np.mean(np.sum((new - corners) ** 2, axis=1))))
-        if pattern_shift < 0.25 * sq:  # else keep the detector's answer (the fit went astray)
+        if pattern_shift < 0.04 * sq:  # else keep the detector's answer (the fit went astray)
             T_scan_board, corners = T_new, new
     return BoardFit(
         corners=corners,
@@ -322,13 +346,38 @@ def _fit_piece(xyz, refl, piece, cols, rows, sq, margin_m, distance_m, pixel_m, 
     )
 
 
+def _levels(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Linear least squares through the normal equations (6 columns, many rows: much faster than lstsq)."""
+    try:
+        return np.linalg.solve(A.T @ A, A.T @ b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+
+
+def _splat(uv, values, x0, y0, w, h, pixel_m, sigma_px, background) -> np.ndarray:
+    """Rasterise scattered values: each point into its pixel, then a Gaussian normalised convolution
+    (blurred sums over blurred counts, ``sigma_px``) fills the gaps between the points. Pixel (i, j)
+    is centred on (x0 + i * pixel_m, y0 + j * pixel_m); pixels far from any point get ``background``."""
+    import cv2
+
+    ij = np.rint((uv - [x0, y0]) / pixel_m).astype(np.int64)
+    ok = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    flat = ij[ok, 1] * w + ij[ok, 0]
+    sums = np.bincount(flat, weights=np.asarray(values, dtype=float)[ok], minlength=w * h).reshape(h, w)
+    counts = np.bincount(flat, minlength=w * h).reshape(h, w)
+    num = cv2.GaussianBlur(sums.astype(np.float32), (0, 0), sigma_px)
+    den = cv2.GaussianBlur(counts.astype(np.float32), (0, 0), sigma_px)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0.05 * den.max(), num / den, background)
+
+
 def _along_beams(p: np.ndarray, normal: np.ndarray, point_on_plane: np.ndarray) -> np.ndarray:
     """Where each point's beam (from the origin through it) meets the plane."""
     lam = (point_on_plane @ normal) / (p @ normal)
     return p * lam[:, None]
 
 
-def _fit_pattern(p, r, T_scan_board, cols, rows, sq, widths=(1.0, 0.5, 0.25, 0.12), band=3.0):
+def _fit_pattern(p, r, T_scan_board, cols, rows, sq, widths=(0.6, 0.12), band=3.0):
     """Refine the board's in-plane position and rotation (3 DoF) by fitting its pattern to the points'
     reflectance directly: the same model as :func:`refine_photo_board` (tanh edges, black and white
     levels linear over the board, solved in closed form), the widths in units of the point spacing.
@@ -358,12 +407,12 @@ def _fit_pattern(p, r, T_scan_board, cols, rows, sq, widths=(1.0, 0.5, 0.25, 0.1
         black = 0.5 * (1.0 + np.tanh(k * np.sin(np.pi * x / sq)) * np.tanh(k * np.sin(np.pi * y / sq)))
         xn, yn = x / (cols * sq) - 0.5, y / (rows * sq) - 0.5
         A = np.stack([black, black * xn, black * yn, 1 - black, (1 - black) * xn, (1 - black) * yn], axis=1)
-        coef, *_ = np.linalg.lstsq(A, val, rcond=None)
+        coef = _levels(A, val)
         return A @ coef - val
 
     q = np.zeros(3)
     for w in widths:
-        q = least_squares(residuals, q, args=(w,), x_scale=np.array([1e-4, 1e-4, 1e-4]), max_nfev=60).x
+        q = least_squares(residuals, q, args=(w,), x_scale=np.array([1e-4, 1e-4, 1e-4]), max_nfev=200, method="lm").x
     # board point (x, y) (refined) sits at start-board coordinates c + q[:2] + R(q[2]) ((x, y) - c)
     ct, st = np.cos(q[2]), np.sin(q[2])
     Rz = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
@@ -427,7 +476,9 @@ def _black_score(G: np.ndarray, image: np.ndarray) -> float:
     if img.ndim == 3:
         img = img.mean(axis=2)
     centres = (G[:-1, :-1] + G[1:, :-1] + G[:-1, 1:] + G[1:, 1:]) / 4
-    vals = ndimage.map_coordinates(ndimage.uniform_filter(img, 3), [centres[..., 1].ravel(), centres[..., 0].ravel()], order=1, mode="nearest")
+    vals = ndimage.map_coordinates(
+        ndimage.uniform_filter(img, 3), [centres[..., 1].ravel(), centres[..., 0].ravel()], order=1, mode="nearest"
+    )
     vals = vals.reshape(centres.shape[:2])
     j, i = np.mgrid[0 : centres.shape[0], 0 : centres.shape[1]]
     black = (i + j) % 2 == 0
@@ -455,9 +506,9 @@ def refine_photo_board(
     cols: int,
     rows: int,
     square_m: float,
-    widths_px: tuple[float, ...] = (1.0, 0.5, 0.25, 0.12),
+    widths_px: tuple[float, ...] = (0.6, 0.12),
     band_px: float = 3.0,
-    max_nfev: int = 60,
+    max_nfev: int = 300,
 ) -> PhotoBoardFit:
     """Refine the board's pose in a photo by fitting the chessboard's image to the pixels themselves.
 
@@ -519,13 +570,13 @@ def refine_photo_board(
         black = 0.5 * (1.0 + np.tanh(k * np.sin(np.pi * x / s)) * np.tanh(k * np.sin(np.pi * y / s)))
         xn, yn = x / (cols * s) - 0.5, y / (rows * s) - 0.5
         A = np.stack([black, black * xn, black * yn, 1 - black, (1 - black) * xn, (1 - black) * yn], axis=1)
-        coef, *_ = np.linalg.lstsq(A, grey, rcond=None)
+        coef = _levels(A, grey)
         return A @ coef - grey
 
     p = np.zeros(6)
     scale = np.array([1e-4] * 3 + [1e-4 * m_per_px * camera.fx] * 3)
     for w in widths_px:
-        sol = least_squares(residuals, p, args=(w,), x_scale=scale, max_nfev=max_nfev)
+        sol = least_squares(residuals, p, args=(w,), x_scale=scale, max_nfev=max_nfev, method="lm")
         p = sol.x
     T = pose(p)
     corners, _ = camera.project(se3.transform_points(T, obj))
