@@ -34,8 +34,8 @@ SCAN_START_S = 3.0  # the scan starts this long after the robot stopped
 PHOTO_START_S = 40.0  # the head has turned back: photos from here, one every PHOTO_EVERY_S
 PHOTO_EVERY_S = 3.0
 CALIBRATION_LEAD_S = 1200.0  # calibration captures happen before the day's run starts (t < 0)
-INTRINSIC_TILT_DEG = (25.0, 50.0)  # tilt of the board in the intrinsic calibration photos
-INTRINSIC_FILL = (0.5, 0.7)  # share of the image width the board covers
+INTRINSIC_TILT_DEG = (10.0, 40.0)  # tilt of the board in the intrinsic calibration photos
+INTRINSIC_FILL = (0.35, 0.5)  # share of the image width the board covers
 ROBOT_KEYS = set(robot.RobotParams.__dataclass_fields__)
 
 
@@ -193,7 +193,7 @@ def _write_npz(path: Path, **arrays) -> None:
 
 
 def _plan_intrinsic_photos(sim, scene, camera, T_site_scan, T_scan_camera0, tasks, rng) -> dict:
-    """Photos of the board close to the camera, filling 50-70 % of the image width, tilted 25-50 degrees, at places
+    """Photos of the board close to the camera, filling 35-50 % of the image width, tilted 10-40 degrees, at places
     spread over the image (a 4 x 3 grid of targets) so that its corners reach the image's edges:
     what an intrinsic calibration needs to see the distortion."""
     cal = sim["calibration"]
