@@ -10,10 +10,20 @@ Steps (:func:`fit_board`):
 3. **Outline**: a model of the board's outer rectangle (points on a plane of the board's size) is fitted
    to the piece with point-to-point ICP; the plane itself is the least-squares plane of the piece.
    The outline leaves the in-plane position and rotation weakly determined, hence:
-4. **Pattern**: the piece's reflectance is rasterised in the board plane (``pixel_m``, 2 mm) and the
+4. **Pattern**: every face point is put on the plane along its beam (the range noise moves a point
+   along its beam, which meets the tilted board obliquely), the reflectance is rasterised in the board
+   plane (``pixel_m``, 2 mm; a Gaussian normalised convolution fills the gaps between points) and the
    inner corners are found in that image with :func:`scanflow.chessboard.detect_corners`, mapped back
    onto the plane, put in the canonical order (below) and replaced by the board's ideal grid fitted
    rigidly to them (the square size is known; 54 corners average each other's noise).
+5. **Refinement** (``refine_pattern``): the board's in-plane position and rotation are fitted to the
+   points' reflectance directly (the pattern with smoothed edges, black and white levels solved in
+   closed form): every point near an edge says where that edge is, which takes the corners from
+   0.1-0.3 mm to 0.01-0.06 mm on the simulated captures.
+
+:func:`refine_photo_board` does the same for a photo: the board's 6-DoF pose fitted to the pixels
+through the camera model, starting from PnP on the detected corners (0.25-0.45 px from the truth on
+the simulated photos, 0.002-0.05 px after the fit at 1600 px, 0.02-0.1 px at 480 px).
 
 **Canonical corner order** (the same rule for the scan and for a photo, :func:`canonical_order`):
 OpenCV's order (``object_points``: i along a row fastest, ``cols`` per row), with

@@ -196,6 +196,9 @@ def solve(measured: list[Capture], camera: Camera, day: str, reject_px: float = 
     Sets each usable capture's ``entry["reprojection_px"]`` (its own transform over all usable
     captures) and ``entry["used"]``. ScanflowError naming ``day`` when no capture is usable.
     """
+    for c in measured:
+        c.entry["used"] = False
+        c.entry["reprojection_px"] = None
     usable = [c for c in measured if c.usable]
     if not usable:
         raise ScanflowError(
