@@ -80,3 +80,15 @@ def require_increasing(path: str | Path, t: np.ndarray, field: str = "t_s") -> N
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         raise DriverError(path, f"line {int(bad[0]) + 4}", f"field {field!r}: time does not increase ({t[bad[0]]} then {t[bad[0] + 1]})")
+
+
+def require_unique_ids(path: str | Path, ids, field: str, what: str = "id") -> None:
+    """Ids must be non-empty and unique: errors name the line of the repeat and of the first one."""
+    seen: dict[str, int] = {}
+    for k, value in enumerate(ids):
+        line = k + 3  # rows start on line 3, after the tag and the header
+        if not str(value).strip():
+            raise DriverError(path, f"line {line}", f"field {field!r}: empty")
+        if value in seen:
+            raise DriverError(path, f"line {line}", f"field {field!r}: duplicate {what} {value!r} (first on line {seen[value]})")
+        seen[value] = line

@@ -22,16 +22,10 @@ def read(path: str | Path) -> dict[str, tuple[float, float]]:
     """scan id -> (t_start, t_end), in file order; ids unique, t_end > t_start, stops in time order."""
     values = csv_log.read_log(path, TAG, TYPES)
     ids, t0, t1 = values["scan_id"], values["t_start_s"], values["t_end_s"]
-    seen: dict[str, int] = {}
-    for k, scan_id in enumerate(ids):
-        line = f"line {k + 3}"
-        if not scan_id.strip():
-            raise DriverError(path, line, "field 'scan_id': empty")
-        if scan_id in seen:
-            raise DriverError(path, line, f"field 'scan_id': duplicate id {scan_id!r} (first on line {seen[scan_id]})")
-        seen[scan_id] = k + 3
+    csv_log.require_unique_ids(path, ids, "scan_id")
+    for k in range(len(ids)):
         if not t1[k] > t0[k]:
-            raise DriverError(path, line, f"field 't_end_s': the stop ends ({t1[k]}) before it starts ({t0[k]})")
+            raise DriverError(path, f"line {k + 3}", f"field 't_end_s': the stop ends ({t1[k]}) before it starts ({t0[k]})")
     overlap = np.flatnonzero(t0[1:] < t1[:-1])
     if overlap.size:
         k = int(overlap[0]) + 1

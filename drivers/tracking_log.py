@@ -55,14 +55,5 @@ def read(path: str | Path) -> dict:
 def read_markers(path: str | Path) -> dict[str, np.ndarray]:
     """marker id -> (3,) position in the tracking frame, in file order; ids unique."""
     values = csv_log.read_log(path, MARKERS_TAG, MARKERS_TYPES)
-    out: dict[str, np.ndarray] = {}
-    first: dict[str, int] = {}
-    for k, marker in enumerate(values["id"]):
-        line = f"line {k + 3}"
-        if not marker.strip():
-            raise DriverError(path, line, "field 'id': empty")
-        if marker in out:
-            raise DriverError(path, line, f"field 'id': duplicate marker id {marker!r} (first on line {first[marker]})")
-        first[marker] = k + 3
-        out[str(marker)] = np.array([values["x_m"][k], values["y_m"][k], values["z_m"][k]])
-    return out
+    csv_log.require_unique_ids(path, values["id"], "id", what="marker id")
+    return {str(m): np.array([values["x_m"][k], values["y_m"][k], values["z_m"][k]]) for k, m in enumerate(values["id"])}

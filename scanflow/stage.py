@@ -59,3 +59,11 @@ def _paths(value) -> list:
     if value is None:
         return []
     return list(value) if isinstance(value, (list, tuple)) else [value]
+
+
+def day_files(items: list[str]) -> dict[str, str]:
+    """``DAY=FILE`` command-line values (e.g. ``--extrinsic day1=...``) as a mapping day -> file."""
+    bad = [item for item in items if "=" not in item]
+    if bad:
+        raise SystemExit(f"expected DAY=FILE, got {bad[0]!r}")
+    return dict(item.split("=", 1) for item in items)

@@ -11,7 +11,7 @@ import numpy as np
 
 from scanflow import se3
 from scanflow.files import read_json, write_json
-from scanflow.stage import main
+from scanflow.stage import day_files, main
 
 
 def _extrinsic_error(estimate: dict, truth: dict) -> dict:
@@ -103,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _from_cli(kwargs: dict) -> dict:
-    kwargs["extrinsics"] = dict(e.split("=", 1) for e in kwargs.pop("extrinsic"))
+    kwargs["extrinsics"] = day_files(kwargs.pop("extrinsic"))
     return kwargs
 
 

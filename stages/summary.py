@@ -8,7 +8,7 @@ import argparse
 import logging
 
 from scanflow.files import read_json, write_json
-from scanflow.stage import main
+from scanflow.stage import day_files, main
 
 
 def import_section(scans: list[str], photos: list[str], captures: list[str], logs: list[str]) -> dict:
@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _from_cli(kwargs: dict) -> dict:
-    kwargs["extrinsics"] = dict(e.split("=", 1) for e in kwargs.pop("extrinsic"))
+    kwargs["extrinsics"] = day_files(kwargs.pop("extrinsic"))
     return kwargs
 
 
