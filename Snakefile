@@ -9,6 +9,10 @@ include: "stages/rules/common.smk"
 include: "stages/rules/simulate.smk"
 include: "stages/rules/import.smk"
 include: "stages/rules/prior.smk"
+include: "stages/rules/odometry.smk"
+include: "stages/rules/pairs.smk"
+include: "stages/rules/icp.smk"
+include: "stages/rules/graph.smk"
 include: "stages/rules/intrinsics.smk"
 include: "stages/rules/undistort.smk"
 include: "stages/rules/cocalibrate.smk"
@@ -20,5 +24,6 @@ include: "stages/rules/summary.smk"
 rule all:
     default_target: True
     input:
-        [f"{RESULTS}/poses/prior.json"] if SCAN_IDS else [],
+        [pose_file(s) for s in POSE_SOURCES if s != "global"] if SCAN_IDS else [],
+        [f"{RESULTS}/registration/graph.json"] if REGISTER else [],
         f"{RESULTS}/report/metrics.json",

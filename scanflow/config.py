@@ -47,6 +47,7 @@ def validate_site(config, path: str | Path) -> dict:
     if "simulation" in config:
         _derive_simulated_days(config, path)
     _schema_check(config, SCHEMA, path, prefix=[])
+    _fill_stage_defaults(config, path)
     _check_site_id(config, path)
     _check_ids(config, path)
     _check_day_ids(config, path)
@@ -71,11 +72,20 @@ def _schema_check(data, schema: Path, path: Path, prefix: list) -> None:
         raise ConfigError(path, where, what) from None
 
 
+def _fill_stage_defaults(config: dict, path: Path) -> None:
+    """Stage sections kept in their own schema files ($ref) get their defaults filled from those files
+    (the validator does not set defaults through a $ref)."""
+    properties = yaml.safe_load(SCHEMA.read_text())["properties"]["stages"]["properties"]
+    for name, spec in properties.items():
+        if "$ref" in spec:
+            _schema_check(config["stages"].setdefault(name, {}), SCHEMA.parent / spec["$ref"], path, prefix=["stages", name])
+
+
 def _derive_simulated_days(config: dict, path: Path) -> None:
     """A simulated site's days come from its simulation block (drivers/sim/plan.py)."""
-    from drivers.sim.plan import derive_camera, derive_days
+    from drivers.sim.plan import derive_camera, derive_days, derive_robot
 
-    for key in ("days", "camera"):
+    for key in ("days", "camera", "robot"):
         if key in config:
             raise ConfigError(path, key, f"a simulated site derives its {key} from `simulation`; remove `{key}`")
     if not isinstance(config["simulation"], dict):
@@ -83,6 +93,7 @@ def _derive_simulated_days(config: dict, path: Path) -> None:
     _schema_check(config["simulation"], SIMULATION_SCHEMA, path, prefix=["simulation"])
     config["days"] = derive_days(config["simulation"])
     config["camera"] = derive_camera(config["simulation"])
+    config["robot"] = derive_robot(config["simulation"])
 
 
 def is_simulated(config: dict) -> bool:

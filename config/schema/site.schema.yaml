@@ -40,6 +40,25 @@ properties:
       intrinsic_photos: {$ref: "#/$defs/photo_source"}
       intrinsics: {$ref: "#/$defs/calibration_source", description: Given intrinsics instead of calibrating.}
       extrinsic: {$ref: "#/$defs/calibration_source", description: Given camera-scanner transform instead of calibration captures.}
+  robot:
+    type: object
+    additionalProperties: false
+    required: [wheel_diameter_m, counts_per_rev, wheel_base_m]
+    description: >
+      The mobile platform (differential drive) for the odometry stage: d, f = 1 / counts_per_rev and B of
+      SENSORS.md, and how the scanner sits on it. (Derived from `simulation.robot` on a simulated site.)
+    properties:
+      wheel_diameter_m: {type: number, exclusiveMinimum: 0, description: "d: wheel diameter."}
+      counts_per_rev: {type: integer, minimum: 1, description: "Encoder ticks per wheel revolution (f = 1 / counts_per_rev)."}
+      wheel_base_m: {type: number, exclusiveMinimum: 0, description: "B: distance between the wheels."}
+      mount:
+        type: object
+        additionalProperties: false
+        default: {}
+        description: T_robot_scan, the scanner on the robot.
+        properties:
+          height_m: {type: number, default: 0.0, description: Scanner origin above the robot frame's origin (the floor).}
+          tilt_deg: {type: number, default: 0.0, description: Tilt of the scanner about the robot's y axis.}
   days:
     type: array
     minItems: 0
@@ -64,6 +83,10 @@ properties:
             maximum: 1000
             default: 32
             description: Number of equal bins from 0 to the largest range in the import summary's range histogram.
+      odometry: {$ref: "odometry.schema.yaml", default: {}}
+      pairs: {$ref: "pairs.schema.yaml", default: {}}
+      icp: {$ref: "icp.schema.yaml", default: {}}
+      graph: {$ref: "graph.schema.yaml", default: {}}
       colour:
         type: object
         additionalProperties: false
@@ -129,6 +152,14 @@ $defs:
       id: {$ref: "#/$defs/id"}
       date: {type: string, pattern: "^[0-9]{4}-[0-9]{2}-[0-9]{2}$", description: ISO date (YYYY-MM-DD).}
       conditions: {type: string, default: "", description: Weather, light, anything that affects the data.}
+      start:
+        type: array
+        items: {type: number}
+        minItems: 3
+        maxItems: 3
+        description: >
+          Where the robot's odometry starts that day, as known on site (the marked parking place): x, y (m)
+          and yaw (deg) in the site frame. Without it, the day's odometry cannot be placed with the others.
       scans:
         type: array
         minItems: 1

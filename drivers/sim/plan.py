@@ -43,6 +43,8 @@ def derive_days(sim: dict) -> list[dict]:
             {
                 "id": d,
                 "date": day_date(sim, index),
+                # the operator knows where the robot is parked each morning, not the few cm and degrees it is off
+                "start": [float(v) for v in sim["robot"].get("start", sim["days"][0]["scans"][0]["at"])],
                 "scans": [
                     {
                         "id": s["id"],
@@ -72,6 +74,17 @@ def derive_camera(sim: dict) -> dict:
     if cal["intrinsic_photos"]:
         camera["intrinsic_photos"] = {"files": [f"calibration/intrinsics/board_{k:02d}.jpg" for k in range(cal["intrinsic_photos"])]}
     return camera
+
+
+def derive_robot(sim: dict) -> dict:
+    """The ``robot`` section of the site config: the platform's wheel geometry and the scanner mount."""
+    r, m = sim["robot"], sim["mount"]
+    return {
+        "wheel_diameter_m": r["wheel_diameter_m"],
+        "counts_per_rev": r["counts_per_rev"],
+        "wheel_base_m": r["wheel_base_m"],
+        "mount": {"height_m": m["height_m"], "tilt_deg": m["tilt_deg"]},
+    }
 
 
 def raw_files(days: list[dict], camera: dict | None = None) -> list[str]:

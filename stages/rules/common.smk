@@ -174,3 +174,53 @@ def capture_files(days, kind):
     if kind == "summary":
         return [f"{RESULTS}/import/photos/{c}.json" for c in ids]
     return [raw(CAPTURES[c]["photos"]["files"][0]) for c in ids]
+
+
+# The registration chain: which pose sources this site has.
+STAGES = config["stages"]
+ODOMETRY_DAY_IDS = [d for d in DAY_IDS if "wheels" in DAYS[d]["logs"]]
+TRACKING_DAY_IDS = [d for d in DAY_IDS if "tracking" in DAYS[d]["logs"]]
+HAS_ODOMETRY = bool(ODOMETRY_DAY_IDS) and "robot" in config
+HAS_TRACKING = bool(TRACKING_DAY_IDS)
+REGISTER = len(SCAN_IDS) > 1 and STAGES["icp"]["enabled"]
+INITIAL_SOURCE = STAGES["icp"]["initial"]
+# FBR runs where ICP starts from it and on simulated sites (where it is measured against the truth).
+HAS_FBR = REGISTER and (INITIAL_SOURCE == "fbr" or SIMULATED)
+POSE_SOURCES = (
+    ["prior"]
+    + (["odometry"] if HAS_ODOMETRY else [])
+    + (["tracking"] if HAS_TRACKING else [])
+    + (["fbr"] if HAS_FBR else [])
+    + (["icp", "global"] if REGISTER else [])
+)
+SCAN_FILES = [f"{RESULTS}/import/{s}.ply" for s in SCAN_IDS]
+
+
+def pose_file(source):
+    return f"{RESULTS}/poses/{source}.json"
+
+
+def odometry_days():
+    """The days with wheel logs, as the odometry stage wants them (plain values: exact reruns)."""
+    return [
+        {
+            "id": d,
+            "start": DAYS[d].get("start"),
+            "scans": [s["id"] for s in DAYS[d]["scans"]],
+        }
+        for d in ODOMETRY_DAY_IDS
+    ]
+
+
+def icp_inputs(wildcards):
+    files = {"scans": SCAN_FILES, "initial": pose_file(INITIAL_SOURCE)}
+    if INITIAL_SOURCE == "fbr":
+        files["initial_pairs"] = f"{RESULTS}/registration/fbr.json"
+    return files
+
+
+def pairs_inputs(wildcards):
+    auto = STAGES["pairs"]["auto_from"]
+    if not auto:
+        return {}
+    return {"auto_poses": pose_file(auto), "scans": SCAN_FILES}

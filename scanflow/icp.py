@@ -1,0 +1,126 @@
+"""Pairwise ICP with Open3D's CPU registration (the legacy pipeline: 5-35x faster than the tensor one on
+CPU, CONVENTIONS.md): closest points from a k-d tree, pairs beyond a distance threshold dropped, point-
+to-point (closed form, the SVD equivalent of Horn's quaternion solution) or point-to-plane.
+
+``register_pair(a, b, T_a_b_init, params)`` estimates T_a_b (p_a = T_a_b p_b) for two scans given in their
+own scanner frames. It fails loudly: too few points, too little overlap or no convergence end in an
+``IcpResult`` with ``status='failed'`` and a reason with numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import open3d as o3d
+
+METHODS = ("point_to_plane", "point_to_point")
+
+
+@dataclasses.dataclass(frozen=True)
+class IcpParams:
+    method: str = "point_to_plane"
+    max_pair_distance_m: float = 0.25
+    max_range_m: float | None = None  # points farther from their scanner are dropped first
+    min_range_m: float = 0.0
+    voxel_m: float | None = None  # voxel reduction (None: full resolution)
+    max_iterations: int = 100
+    epsilon: float = 1e-6  # relative change of fitness and RMS that ends the iterations
+    normal_radius_m: float = 0.15  # point-to-plane: normals from neighbours within this radius
+    normal_max_nn: int = 30
+    min_points: int = 100
+    min_overlap: float = 0.2  # share of b's points with a partner in a within the threshold
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+
+    @classmethod
+    def from_dict(cls, values: dict | None) -> "IcpParams":
+        values = dict(values or {})
+        unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown ICP parameters {unknown}")
+        return cls(**values)
+
+
+@dataclasses.dataclass
+class IcpResult:
+    status: str  # "registered" | "failed"
+    reason: str | None
+    T_a_b: np.ndarray | None
+    overlap: float  # Open3D's fitness: share of b's (reduced) points with a partner within the threshold
+    rms_m: float  # RMS distance of those pairs
+    pairs: int
+    points: tuple[int, int]  # points used in a and b after range cut and reduction
+    seconds: float
+
+    def record(self) -> dict:
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "T_a_b": None if self.T_a_b is None else [list(map(float, r)) for r in self.T_a_b],
+            "overlap": float(self.overlap),
+            "rms_m": float(self.rms_m),
+            "point_pairs": int(self.pairs),
+            "points": list(map(int, self.points)),
+            "seconds": round(float(self.seconds), 3),
+        }
+
+
+def preprocess(xyz: np.ndarray, params: IcpParams) -> o3d.geometry.PointCloud:
+    """Range cut in the scanner frame, then voxel reduction (one point per voxel: the centroid)."""
+    r = np.linalg.norm(xyz, axis=1)
+    keep = r >= params.min_range_m
+    if params.max_range_m is not None:
+        keep &= r <= params.max_range_m
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(xyz[keep], dtype=np.float64)))
+    if params.voxel_m:
+        cloud = cloud.voxel_down_sample(params.voxel_m)
+    return cloud
+
+
+def register_pair(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b_init: np.ndarray, params: IcpParams) -> IcpResult:
+    """ICP of scan b onto scan a from ``T_a_b_init``; both in their own scanner frames."""
+    started = time.perf_counter()
+    a, b = preprocess(a_xyz, params), preprocess(b_xyz, params)
+    n = (len(a.points), len(b.points))
+    if min(n) < params.min_points:
+        return IcpResult("failed", f"too few points after range cut and reduction ({n[0]}, {n[1]} < {params.min_points})",
+                         None, 0.0, 0.0, 0, n, time.perf_counter() - started)  # fmt: skip
+    reg = o3d.pipelines.registration
+    if params.method == "point_to_plane":
+        a.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=params.normal_radius_m, max_nn=params.normal_max_nn))
+        estimation = reg.TransformationEstimationPointToPlane()
+    else:
+        estimation = reg.TransformationEstimationPointToPoint()
+    criteria = reg.ICPConvergenceCriteria(relative_fitness=params.epsilon, relative_rmse=params.epsilon,
+                                          max_iteration=params.max_iterations)  # fmt: skip
+    out = reg.registration_icp(b, a, params.max_pair_distance_m, np.asarray(T_a_b_init, float), estimation, criteria)
+    T = np.asarray(out.transformation).copy()
+    pairs = int(len(out.correspondence_set))
+    seconds = time.perf_counter() - started
+    if not np.all(np.isfinite(T)):
+        return IcpResult("failed", "the minimisation gave a non-finite transform", None, 0.0, 0.0, pairs, n, seconds)
+    if out.fitness < params.min_overlap:
+        return IcpResult("failed", f"overlap {out.fitness:.1%} below min_overlap {params.min_overlap:.0%} "
+                         f"({pairs} point pairs within {params.max_pair_distance_m} m)", T, out.fitness,
+                         out.inlier_rmse, pairs, n, seconds)  # fmt: skip
+    return IcpResult("registered", None, T, out.fitness, out.inlier_rmse, pairs, n, seconds)
+
+
+def overlap_residual(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b: np.ndarray, max_range_m: float = 5.0,
+                     max_distance_m: float = 0.25) -> dict:  # fmt: skip
+    """3DTK's judgement of a pair (shared/data/3dtk_dat/REFERENCE_slam6d.md): points of both scans within
+    ``max_range_m`` at full resolution, b moved into a's frame, for every point of b its nearest point
+    of a; distances below ``max_distance_m`` kept: the kept fraction and their mean distance."""
+    from scipy.spatial import cKDTree
+
+    a = a_xyz[np.linalg.norm(a_xyz, axis=1) < max_range_m]
+    b = b_xyz[np.linalg.norm(b_xyz, axis=1) < max_range_m]
+    b_in_a = b @ np.asarray(T_a_b)[:3, :3].T + np.asarray(T_a_b)[:3, 3]
+    d, _ = cKDTree(a).query(b_in_a, k=1, distance_upper_bound=max_distance_m, workers=-1)
+    kept = d < max_distance_m
+    return {"kept_fraction": float(kept.mean()) if len(kept) else 0.0,
+            "mean_m": float(d[kept].mean()) if kept.any() else float("nan"), "points": int(len(b))}  # fmt: skip

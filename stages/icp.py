@@ -1,0 +1,124 @@
+"""icp: sequential scan matching, scan n against scan n-1 (scanflow.icp), from the site's initial poses.
+
+The initial relative pose of a pair comes from the chosen pose source (odometry, tracking, fbr or the
+prior), so each pair starts where that source put it. Where a sequential pair cannot be registered, the
+scan is matched along the other pairs the initial source registered (FBR's reconnections), so a failed
+pair never breaks the chain silently: it is listed with its reason, and scans that no registered pair
+reaches are left out of ``poses/icp.json`` with a warning.
+
+Also writes the overlap residual of every sequential pair (3DTK's judgement of a solution,
+shared/data/3dtk_dat/REFERENCE_slam6d.md) for the ICP poses, the initial poses and any reference
+solution the config names, with the differences.
+"""
+
+import argparse
+import logging
+
+import numpy as np
+
+from scanflow import se3
+from scanflow.errors import ScanflowError
+from scanflow.files import read_json, write_json
+from scanflow.icp import IcpParams, overlap_residual, register_pair
+from scanflow.pairgraph import chain_poses, sequential_pairs
+from scanflow.scanfile import read_scan
+from scanflow.stage import main
+
+
+def load_poses(path: str) -> dict[str, np.ndarray]:
+    return {s: se3.from_rows(rows, where=f"{path}: {s}") for s, rows in read_json(path).items()}
+
+
+def pairs_to_register(scan_ids: list[str], initial_pairs: str | None) -> list[dict]:
+    """Sequential pairs, then the non-sequential pairs the initial source registered (e.g. FBR's)."""
+    pairs = [{"pair": list(p), "kind": "sequential"} for p in sequential_pairs(scan_ids)]
+    if initial_pairs:
+        seen = {tuple(p["pair"]) for p in pairs}
+        for record in read_json(initial_pairs)["pairs"]:
+            if record["status"] == "registered" and tuple(record["pair"]) not in seen:
+                pairs.append({"pair": list(record["pair"]), "kind": record.get("kind", "other")})
+    return pairs
+
+
+def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str, params: dict,
+        out_poses: str, out_pairs: str, initial_pairs: str | None = None) -> None:  # fmt: skip
+    log = logging.getLogger("scanflow.icp")
+    residual = params.get("residual", {"max_range_m": 5.0, "max_distance_m": 0.25})
+    compare = params.get("compare_with")
+    try:
+        icp_params = IcpParams.from_dict({k: v for k, v in params.items() if k not in ("residual", "compare_with", "initial", "enabled")})
+    except (TypeError, ValueError) as e:
+        raise ScanflowError(None, "stages.icp", str(e)) from None
+    init = load_poses(initial)
+    reference = scan_ids[0]
+    if reference not in init:
+        raise ScanflowError(initial, reference, "the initial poses do not hold the reference scan")
+    xyz = {s: read_scan(path).xyz for s, path in zip(scan_ids, scans)}
+    records = []
+    todo = pairs_to_register(scan_ids, initial_pairs)
+    for k, item in enumerate(todo):
+        a, b = item["pair"]
+        if a not in init or b not in init:
+            missing = [s for s in (a, b) if s not in init]
+            record = item | {"status": "failed", "reason": f"no initial pose for {', '.join(missing)} in {initial_source}"}
+        else:
+            result = register_pair(xyz[a], xyz[b], se3.inverse(init[a]) @ init[b], icp_params)
+            record = item | result.record()
+        records.append(record)
+        log.info("pair %d/%d %s-%s (%s): %s%s", k + 1, len(todo), a, b, item["kind"], record["status"],
+                 f", overlap {record['overlap']:.1%}, rms {record['rms_m'] * 100:.2f} cm, {record['seconds']:.2f} s"
+                 if "overlap" in record else f": {record['reason']}")  # fmt: skip
+    registered = [r for r in records if r["status"] == "registered"]
+    poses = chain_poses(scan_ids, registered, init[reference])
+    lost = [s for s in scan_ids if s not in poses]
+    if lost:
+        log.warning("no registered pair reaches %s: left out of the ICP poses", ", ".join(lost))
+    solutions = {"icp": poses, initial_source: init}
+    if compare:
+        solutions[compare["name"]] = {s: np.asarray(T, float) for s, T in compare["poses"].items()}
+    residuals = []
+    for a, b in sequential_pairs(scan_ids):
+        entry = {"pair": [a, b]}
+        for name, sol in solutions.items():
+            if a in sol and b in sol:
+                entry[name] = overlap_residual(xyz[a], xyz[b], se3.inverse(sol[a]) @ sol[b], residual["max_range_m"],
+                                               residual["max_distance_m"])  # fmt: skip
+        if "icp" in entry:
+            entry |= {"kept_fraction": entry["icp"]["kept_fraction"], "mean_m": entry["icp"]["mean_m"]}
+            entry["difference_m"] = {n: entry["icp"]["mean_m"] - entry[n]["mean_m"] for n in solutions if n != "icp" and n in entry}
+            log.info("overlap residual %s-%s: ICP %.1f%% kept, mean %.2f cm; %s", a, b, 100 * entry["kept_fraction"],
+                     100 * entry["mean_m"], ", ".join(f"{n} {100 * entry[n]['mean_m']:.2f} cm" for n in entry["difference_m"]))  # fmt: skip
+        residuals.append(entry)
+    failed = [[r["pair"][0], r["pair"][1], r["reason"]] for r in records if r["status"] == "failed"]
+    write_json(out_pairs, {"initial_source": initial_source, "pairs": records, "overlap_residual": residuals,
+                           "failed": failed, "unplaced": lost, "parameters": params})  # fmt: skip
+    write_json(out_poses, {s: se3.to_rows(T) for s, T in poses.items()})
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="stages/icp.py", description=__doc__.splitlines()[0])
+    p.add_argument("--scans", nargs="+", required=True, help="imported scans, campaign order (the first is the reference)")
+    p.add_argument("--scan-ids", nargs="+", required=True)
+    p.add_argument("--initial", required=True, help="poses/<source>.json the pairs start from")
+    p.add_argument("--initial-source", required=True, help="its name: odometry, tracking, fbr or prior")
+    p.add_argument("--initial-pairs", help="registration/fbr.json: its registered non-sequential pairs are matched too")
+    p.add_argument("--params", required=True, help="JSON file: the stages.icp section")
+    p.add_argument("--out-poses", required=True)
+    p.add_argument("--out-pairs", required=True)
+    return p
+
+
+def _from_cli(kwargs: dict) -> dict:
+    kwargs["params"] = read_json(kwargs["params"])
+    return kwargs
+
+
+def _from_snakemake(smk) -> dict:
+    return dict(scans=list(smk.input.scans), scan_ids=list(smk.params.scan_ids), initial=smk.input.initial,
+                initial_source=smk.params.initial_source, params=dict(smk.params.icp),
+                initial_pairs=getattr(smk.input, "initial_pairs", None), out_poses=smk.output.poses,
+                out_pairs=smk.output.pairs)  # fmt: skip
+
+
+if __name__ == "__main__":
+    main("icp", icp, build_parser, _from_cli, _from_snakemake, ("out_poses", "out_pairs"), globals().get("snakemake"))
