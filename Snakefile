@@ -1,4 +1,4 @@
-# scanflow: raw campaign -> imported, checked and summarised scans (later: registered, coloured, archived).
+# scanflow: raw campaign -> imported scans -> registered poses and coloured scans -> metrics (later: export, archive).
 # Run with exactly one site file: snakemake --configfile config/sites/<site>.yaml (make run SITE=<site>).
 from snakemake.utils import min_version
 
@@ -10,9 +10,13 @@ include: "stages/rules/simulate.smk"
 include: "stages/rules/import.smk"
 include: "stages/rules/prior.smk"
 include: "stages/rules/odometry.smk"
+include: "stages/rules/tracking.smk"
+include: "stages/rules/panorama.smk"
 include: "stages/rules/pairs.smk"
+include: "stages/rules/fbr.smk"
 include: "stages/rules/icp.smk"
 include: "stages/rules/graph.smk"
+include: "stages/rules/global.smk"
 include: "stages/rules/intrinsics.smk"
 include: "stages/rules/undistort.smk"
 include: "stages/rules/cocalibrate.smk"
@@ -24,6 +28,5 @@ include: "stages/rules/summary.smk"
 rule all:
     default_target: True
     input:
-        [pose_file(s) for s in POSE_SOURCES if s != "global"] if SCAN_IDS else [],
-        [f"{RESULTS}/registration/graph.json"] if REGISTER else [],
+        [pose_file(s) for s in POSE_SOURCES] if SCAN_IDS else [],
         f"{RESULTS}/report/metrics.json",

@@ -1,7 +1,10 @@
-"""evaluate: the pipeline's results against the simulator's ground truth (the only stage that reads truth/).
+"""evaluate: the pipeline's results against the ground truth (the only stage that reads truth/).
 
 Writes ``results/<site>/evaluate/evaluation.json``, the `evaluation` section of metrics.json
-(CONTRACT.md): camera extrinsics per day and for a single all-days calibration, and colouring.
+(CONTRACT.md): every pose source's errors relative to the first scan, the registered pairs' errors, the
+failed pairs against the scenario's unregistrable ones, the tracking calibration, camera extrinsics per
+day and for a single all-days calibration, and colouring; and ``evaluate/topview.png``, the model from
+above with each source's scan positions (all in the reference scan's frame).
 """
 
 import argparse
@@ -10,8 +13,79 @@ import logging
 import numpy as np
 
 from scanflow import se3
-from scanflow.files import read_json, write_json
+from scanflow.files import atomic_path, read_json, write_json
+from scanflow.pose_errors import pair_errors, source_errors
 from scanflow.stage import day_files, main
+
+MODEL_POINTS_PER_SCAN = 20000  # the top view's model: a strided sample of every scan
+
+
+def read_truth_poses(path: str, driver: str, stems: dict[str, str] | None = None) -> dict[str, np.ndarray]:
+    """Ground-truth T_site_scan per scan id: a pose JSON (the simulator's) or a Stanford .conf."""
+    if driver == "stanford-conf":
+        from drivers.stanford_conf import read_conf
+
+        poses = read_conf(path)
+        return {scan: poses[stem] for scan, stem in (stems or {}).items() if stem in poses}
+    return {s: se3.from_rows(T, where=f"{path}: {s}") for s, T in read_json(path).items()}
+
+
+def load_poses(path: str) -> dict[str, np.ndarray]:
+    return {s: se3.from_rows(T, where=f"{path}: {s}") for s, T in read_json(path).items()}
+
+
+def evaluate_registration(truth: dict, sources: dict[str, str], scan_ids: list[str], odometry_report: str | None) -> dict:
+    """Per pose source (and wheels-only odometry) the errors relative to the first scan."""
+    reference = scan_ids[0]
+    estimates = {name: load_poses(path) for name, path in sources.items()}
+    if odometry_report:
+        report = read_json(odometry_report)
+        estimates["odometry_wheels"] = {s: np.asarray(T, float) for s, T in report["poses_wheels"].items()}
+    return {name: source_errors(est, truth, reference) for name, est in estimates.items()}, estimates
+
+
+def evaluate_failed_pairs(graph: str, scenario: str | None) -> dict:
+    failed = sorted(sorted(f[:2]) for f in read_json(graph)["failed"])
+    out = {"failed": failed}
+    if scenario:
+        expected = sorted(sorted(p) for p in read_json(scenario)["unregistrable_pairs"])
+        out |= {"expected": expected, "match": failed == expected}
+    return out
+
+
+def evaluate_tracking(calibration: str, truth_tracking: str) -> dict:
+    X = np.asarray(read_json(calibration)["X"], float)
+    X_true = se3.inverse(np.asarray(read_json(truth_tracking)["T_scan_sensor"], float))
+    t, r = se3.pose_error(X, X_true)
+    return {"trans_err_m": float(t), "rot_err_deg": float(np.degrees(r))}
+
+
+def write_topview(path: str, scans: list[str], scan_ids: list[str], truth: dict, estimates: dict, site: str) -> None:
+    from scanflow.scanfile import read_scan
+    from scanflow.topview import plot_topview
+
+    reference = scan_ids[0]
+    model_source = next((n for n in ("global", "icp", "fbr", "tracking", "odometry") if n in estimates), None)
+    frames = {"truth": truth} | estimates
+    model = []
+    if model_source:
+        poses = estimates[model_source]
+        to_ref = se3.inverse(poses[reference])
+        for s, scan_path in zip(scan_ids, scans):
+            if s in poses:
+                xyz = read_scan(scan_path).xyz
+                xyz = xyz[:: max(1, len(xyz) // MODEL_POINTS_PER_SCAN)]
+                model.append(se3.transform_points(to_ref @ poses[s], xyz)[:, :2])
+    trajectories = {}
+    for name, poses in frames.items():
+        if reference not in poses or name == "prior":
+            continue
+        to_ref = se3.inverse(poses[reference])
+        trajectories[name] = [(to_ref @ poses[s])[:2, 3] if s in poses else None for s in scan_ids]
+    with atomic_path(path) as tmp:
+        plot_topview(str(tmp) + ".png", np.vstack(model) if model else np.zeros((0, 2)), trajectories, scan_ids,
+                     f"{site}: scan positions per pose source, model by {model_source}")  # fmt: skip
+        __import__("os").replace(str(tmp) + ".png", tmp)
 
 
 def _extrinsic_error(estimate: dict, truth: dict) -> dict:
@@ -76,9 +150,41 @@ def evaluate(
     intrinsics: str | None = None,
     truth_colour: list[str] | None = None,
     colour_choices: list[str] | None = None,
+    truth_poses: str | None = None,
+    truth_driver: str = "pose-json",
+    truth_stems: dict[str, str] | None = None,
+    scan_ids: list[str] | None = None,
+    pose_sources: dict[str, str] | None = None,
+    odometry_report: str | None = None,
+    pair_files: dict[str, str] | None = None,
+    graph: str | None = None,
+    scenario: str | None = None,
+    tracking_calibration: str | None = None,
+    truth_tracking: str | None = None,
+    scans: list[str] | None = None,
+    out_topview: str | None = None,
+    site: str = "",
 ) -> None:
     log = logging.getLogger("scanflow.evaluate")
     result = {}
+    truth = read_truth_poses(truth_poses, truth_driver, truth_stems) if truth_poses else None
+    estimates = {}
+    if truth and pose_sources:
+        result["registration"], estimates = evaluate_registration(truth, pose_sources, scan_ids, odometry_report)
+        for name, e in result["registration"].items():
+            log.info("poses %-15s %2d scans: median %.1f mm / %.3f deg, p90 %.1f mm, max %.1f mm / %.3f deg", name,
+                     e["scans_placed"], 1000 * (e["trans_err_m"]["median"] or 0), e["rot_err_deg"]["median"] or 0,
+                     1000 * (e["trans_err_m"]["p90"] or 0), 1000 * (e["trans_err_m"]["max"] or 0),
+                     e["rot_err_deg"]["max"] or 0)  # fmt: skip
+        result["pairs"] = {name: pair_errors(read_json(path)["pairs"], truth) for name, path in (pair_files or {}).items()}
+        if graph:
+            result["failed_pairs"] = evaluate_failed_pairs(graph, scenario)
+    if out_topview and truth:
+        write_topview(out_topview, scans or [], scan_ids, truth, estimates, site)
+    if tracking_calibration and truth_tracking:
+        result["tracking_calibration"] = evaluate_tracking(tracking_calibration, truth_tracking)
+        log.info("tracking calibration: %.2f mm, %.3f deg", 1000 * result["tracking_calibration"]["trans_err_m"],
+                 result["tracking_calibration"]["rot_err_deg"])  # fmt: skip
     if truth_cameras and extrinsics:
         result["camera"] = evaluate_camera(truth_cameras, extrinsics, single_extrinsic, intrinsics)
         for day, e in result["camera"].items():
@@ -117,6 +223,20 @@ def _from_snakemake(smk) -> dict:
         intrinsics=i.get("intrinsics"),
         truth_colour=list(i.get("truth_colour", [])),
         colour_choices=list(i.get("colour_choices", [])),
+        truth_poses=i.get("truth_poses"),
+        truth_driver=smk.params.truth_driver,
+        truth_stems=dict(smk.params.truth_stems),
+        scan_ids=list(smk.params.scan_ids),
+        pose_sources=dict(zip(smk.params.pose_sources, i.get("poses", []))),
+        odometry_report=i.get("odometry_report"),
+        pair_files=dict(zip(smk.params.pair_sources, i.get("pairs", []))),
+        graph=i.get("graph"),
+        scenario=i.get("scenario"),
+        tracking_calibration=i.get("tracking_calibration"),
+        truth_tracking=i.get("truth_tracking"),
+        scans=list(i.get("scans", [])),
+        out_topview=smk.output.get("topview"),
+        site=smk.params.site,
     )
 
 

@@ -45,8 +45,9 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
     log = logging.getLogger("scanflow.icp")
     residual = params.get("residual", {"max_range_m": 5.0, "max_distance_m": 0.25})
     compare = params.get("compare_with")
+    relative = params.get("initial_relative", True)
     try:
-        icp_params = IcpParams.from_dict({k: v for k, v in params.items() if k not in ("residual", "compare_with", "initial", "enabled")})
+        icp_params = IcpParams.from_dict({k: v for k, v in params.items() if k not in ("residual", "compare_with", "initial", "enabled", "initial_relative")})
     except (TypeError, ValueError) as e:
         raise ScanflowError(None, "stages.icp", str(e)) from None
     init = load_poses(initial)
@@ -55,6 +56,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
         raise ScanflowError(initial, reference, "the initial poses do not hold the reference scan")
     xyz = {s: read_scan(path).xyz for s, path in zip(scan_ids, scans)}
     records = []
+    placed = {reference: init[reference]}  # ICP poses so far, for absolute starts
     todo = pairs_to_register(scan_ids, initial_pairs)
     for k, item in enumerate(todo):
         a, b = item["pair"]
@@ -62,8 +64,13 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
             missing = [s for s in (a, b) if s not in init]
             record = item | {"status": "failed", "reason": f"no initial pose for {', '.join(missing)} in {initial_source}"}
         else:
-            result = register_pair(xyz[a], xyz[b], se3.inverse(init[a]) @ init[b], icp_params)
+            # relative: the previous scan's correction carries over to the next (3DTK's sequential ICP);
+            # absolute: each scan starts at its own initial pose (turntable angles do not accumulate errors)
+            start = placed[a] if not relative and a in placed else init[a]
+            result = register_pair(xyz[a], xyz[b], se3.inverse(start) @ init[b], icp_params)
             record = item | result.record()
+            if result.status == "registered" and b not in placed and a in placed:
+                placed[b] = placed[a] @ result.T_a_b
         records.append(record)
         log.info("pair %d/%d %s-%s (%s): %s%s", k + 1, len(todo), a, b, item["kind"], record["status"],
                  f", overlap {record['overlap']:.1%}, rms {record['rms_m'] * 100:.2f} cm, {record['seconds']:.2f} s"

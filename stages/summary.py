@@ -7,6 +7,8 @@ Each section is built from that stage's own small JSON files; a section is prese
 import argparse
 import logging
 
+import numpy as np
+
 from scanflow.files import read_json, write_json
 from scanflow.stage import day_files, main
 
@@ -48,6 +50,46 @@ def colour_section(summaries: list[str]) -> dict:
     return total | {"stage_seconds": seconds, "tests_per_second": tests / visibility_s if visibility_s else None}
 
 
+def registration_section(icp: str, graph: str, global_report: str | None, fbr: str | None) -> dict:
+    """CONTRACT.md: pairs {total, registered, failed}, fbr_inliers, global_rms_m, overlap_residual.
+
+    A pair counts as failed when a stage tried it and it never entered the graph; its reason names
+    every stage that failed it. ``registered`` counts the graph's edges (loop pairs included)."""
+    g = read_json(graph)
+    edges = {tuple(e["pair"]) for e in g["edges"]}
+    reasons: dict[tuple, list[str]] = {}
+    tried = set(edges)
+    for stage, path in (("fbr", fbr), ("icp", icp)):
+        if not path:
+            continue
+        for r in read_json(path)["pairs"]:
+            tried.add(tuple(r["pair"]))
+            if r["status"] == "failed":
+                reasons.setdefault(tuple(r["pair"]), []).append(f"{stage}: {r['reason']}")
+    for a, b, reason in g["failed"]:
+        tried.add((a, b))
+        why = reasons.setdefault((a, b), [])
+        if not why:  # the graph stage repeats the ICP failures; only its own (explicit pairs) are new
+            why.append(f"graph: {reason}")
+    failed = [[a, b, "; ".join(why)] for (a, b), why in reasons.items() if (a, b) not in edges]
+    out = {"pairs": {"total": len(tried), "registered": len(edges), "failed": sorted(failed)}}
+    if fbr:
+        inliers = [r["inliers"] for r in read_json(fbr)["pairs"] if r["status"] == "registered"]
+        out["fbr_inliers"] = {"min": int(min(inliers)) if inliers else None,
+                              "median": float(np.median(inliers)) if inliers else None}  # fmt: skip
+    if global_report:
+        out["global_rms_m"] = read_json(global_report)["global_rms_m"]
+    out["overlap_residual"] = [
+        {k: r[k] for k in ("pair", "kept_fraction", "mean_m", "difference_m") if k in r}
+        for r in read_json(icp)["overlap_residual"] if "kept_fraction" in r
+    ]  # fmt: skip
+    return out
+
+
+def tracking_section(calibration: str) -> dict:
+    return {"residual_m": read_json(calibration)["residual_m"]}
+
+
 def summarise(
     out_metrics: str,
     import_summaries: list[str] | None = None,
@@ -58,10 +100,19 @@ def summarise(
     extrinsics: dict[str, str] | None = None,
     colour_summaries: list[str] | None = None,
     evaluation: str | None = None,
+    icp: str | None = None,
+    graph: str | None = None,
+    global_report: str | None = None,
+    fbr: str | None = None,
+    tracking: str | None = None,
 ) -> None:
     metrics = {}
     if import_summaries:
         metrics["import"] = import_section(import_summaries, photo_summaries or [], capture_summaries or [], log_summaries or [])
+    if icp and graph:
+        metrics["registration"] = registration_section(icp, graph, global_report, fbr)
+    if tracking:
+        metrics["tracking"] = tracking_section(tracking)
     if intrinsics:
         metrics["camera"] = camera_section(intrinsics, extrinsics or {})
     if colour_summaries:
@@ -82,6 +133,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extrinsic", action="append", default=[], metavar="DAY=FILE", help="a day's camera/extrinsics/<day>.json")
     p.add_argument("--colour-summaries", nargs="*", help="results/<site>/colour/<scan>.json files")
     p.add_argument("--evaluation", help="results/<site>/evaluate/evaluation.json")
+    p.add_argument("--icp", help="results/<site>/registration/icp.json")
+    p.add_argument("--graph", help="results/<site>/registration/graph.json")
+    p.add_argument("--global-report", help="results/<site>/registration/global.json")
+    p.add_argument("--fbr", help="results/<site>/registration/fbr.json")
+    p.add_argument("--tracking", help="results/<site>/tracking/calibration.json")
     p.add_argument("--out-metrics", required=True, help="results/<site>/report/metrics.json")
     return p
 
@@ -103,6 +159,11 @@ def _from_snakemake(smk) -> dict:
         extrinsics=dict(zip(getattr(smk.params, "extrinsic_days", []), i.get("extrinsics", []))),
         colour_summaries=list(i.get("colour", [])),
         evaluation=i.get("evaluation"),
+        icp=i.get("icp"),
+        graph=i.get("graph"),
+        global_report=i.get("global_report"),
+        fbr=i.get("fbr"),
+        tracking=i.get("tracking"),
     )
 
 

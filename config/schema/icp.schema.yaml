@@ -6,6 +6,7 @@ additionalProperties: false
 properties:
   enabled: {type: boolean, default: true, description: "Register the scans (ICP and the global optimisation); false for a set of unrelated scans."}
   initial: {enum: [prior, odometry, tracking, fbr], default: prior, description: "Pose source the pairs start from."}
+  initial_relative: {type: boolean, default: true, description: "true: a pair starts from the initial source's relative pose (the previous scan's correction carries over, as in 3DTK); false: the new scan starts at its own initial pose next to the registered previous one (priors that do not accumulate errors, like turntable angles)."}
   method: {enum: [point_to_plane, point_to_point], default: point_to_plane, description: "Point-to-plane converged closer on the 3DTK scans (3.45/3.68 cm against 3.41/4.11 cm overlap residual)."}
   max_pair_distance_m: {type: number, exclusiveMinimum: 0, default: 0.25, description: "Closest-point pairs farther apart are dropped. After FBR keep it below the thinnest wall, or ICP pulls the two faces of a wall together."}
   max_range_m: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: Points farther from their scanner are not used (null for all).}

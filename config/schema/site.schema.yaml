@@ -40,6 +40,20 @@ properties:
       intrinsic_photos: {$ref: "#/$defs/photo_source"}
       intrinsics: {$ref: "#/$defs/calibration_source", description: Given intrinsics instead of calibrating.}
       extrinsic: {$ref: "#/$defs/calibration_source", description: Given camera-scanner transform instead of calibration captures.}
+  truth:
+    type: object
+    additionalProperties: false
+    description: >
+      Ground truth of a real data set (read only by the evaluate stage), e.g. the Stanford scans' bun.conf.
+      A simulated site has its own (results/<site>/truth/).
+    properties:
+      poses:
+        type: object
+        additionalProperties: false
+        required: [file, driver]
+        properties:
+          file: {$ref: "#/$defs/relative_file"}
+          driver: {enum: [stanford-conf, pose-json], description: "stanford-conf: bmesh lines per scan file (the scan ids' file stems); pose-json: {scan id: 4x4 rows}."}
   robot:
     type: object
     additionalProperties: false

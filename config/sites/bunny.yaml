@@ -40,3 +40,17 @@ days:
       - id: bun315
         scan: {file: bun315.ply, driver: ply}
         prior: {axis: [0, 1, 0], angle_deg: 315}
+stages:
+  icp:
+    initial: prior
+    initial_relative: false  # turntable angles: each view's error is its own
+    max_pair_distance_m: 0.01
+    normal_radius_m: 0.005
+    min_overlap: 0.05
+    residual: {max_range_m: 5.0, max_distance_m: 0.005}
+  graph:
+    voxel_m: 0.002
+    tolerance_m: 0.002
+    min_overlap: 0.3
+truth:
+  poses: {file: bun.conf, driver: stanford-conf}

@@ -161,8 +161,16 @@ def summary_inputs(wildcards):
         files["colour"] = expand(
             f"{RESULTS}/colour/{{scan}}.json", scan=COLOUR_SCAN_IDS
         )
-    if SIMULATED:
+    if EVALUATE:
         files["evaluation"] = f"{RESULTS}/evaluate/evaluation.json"
+    if REGISTER:
+        files["icp"] = f"{RESULTS}/registration/icp.json"
+        files["graph"] = f"{RESULTS}/registration/graph.json"
+        files["global_report"] = f"{RESULTS}/registration/global.json"
+    if HAS_FBR:
+        files["fbr"] = f"{RESULTS}/registration/fbr.json"
+    if HAS_TRACKING:
+        files["tracking"] = f"{RESULTS}/tracking/calibration.json"
     return files
 
 
@@ -224,3 +232,59 @@ def pairs_inputs(wildcards):
     if not auto:
         return {}
     return {"auto_poses": pose_file(auto), "scans": SCAN_FILES}
+
+
+TRUTH_POSES = (
+    f"{TRUTH}/poses.json"
+    if SIMULATED
+    else (
+        raw(config["truth"]["poses"]["file"])
+        if "poses" in config.get("truth", {})
+        else None
+    )
+)
+TRUTH_DRIVER = (
+    "pose-json" if SIMULATED else config.get("truth", {}).get("poses", {}).get("driver")
+)
+EVALUATE = SIMULATED or TRUTH_POSES is not None
+PAIR_SOURCES = (["fbr"] if HAS_FBR else []) + (["icp"] if REGISTER else [])
+
+
+def evaluate_inputs(wildcards):
+    """What the evaluate stage compares with the truth, where this site has it."""
+    files = {"truth_poses": TRUTH_POSES} if TRUTH_POSES else {}
+    if TRUTH_POSES and REGISTER:
+        files |= {
+            "poses": [pose_file(s) for s in POSE_SOURCES],
+            "pairs": [f"{RESULTS}/registration/{s}.json" for s in PAIR_SOURCES],
+            "graph": f"{RESULTS}/registration/graph.json",
+            "scans": SCAN_FILES,
+        }
+        if HAS_ODOMETRY:
+            files["odometry_report"] = f"{RESULTS}/registration/odometry.json"
+    if SIMULATED:
+        files["scenario"] = f"{TRUTH}/scenario.json"
+        if HAS_TRACKING:
+            files["tracking_calibration"] = f"{RESULTS}/tracking/calibration.json"
+            files["truth_tracking"] = f"{TRUTH}/tracking.json"
+        if INTRINSICS_FROM:
+            files["truth_cameras"] = f"{TRUTH}/cameras.json"
+            files["extrinsics"] = expand(
+                f"{RESULTS}/camera/extrinsics/{{day}}.json", day=EXTRINSIC_DAYS
+            )
+            files["intrinsics"] = f"{RESULTS}/camera/intrinsics.json"
+            if SINGLE_CALIBRATION:
+                files["single_extrinsic"] = [f"{RESULTS}/camera/extrinsics-single.json"]
+        if COLOUR_SCAN_IDS:
+            files["truth_colour"] = expand(
+                f"{TRUTH}/colour/{{scan}}.npz", scan=COLOUR_SCAN_IDS
+            )
+            files["colour_choices"] = expand(
+                f"{RESULTS}/colour/{{scan}}.npz", scan=COLOUR_SCAN_IDS
+            )
+    return files
+
+
+def truth_stems():
+    """Scan id -> its raw file's stem (the names a Stanford .conf uses)."""
+    return {s: Path(SCANS[s]["scan"]["file"]).stem for s in SCAN_IDS}

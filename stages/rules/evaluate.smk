@@ -1,23 +1,11 @@
-if SIMULATED:
+if EVALUATE:
 
     rule evaluate:
         input:
-            truth_cameras=f"{TRUTH}/cameras.json",
-            extrinsics=expand(
-                f"{RESULTS}/camera/extrinsics/{{day}}.json", day=EXTRINSIC_DAYS
-            ),
-            single_extrinsic=(
-                [f"{RESULTS}/camera/extrinsics-single.json"]
-                if SINGLE_CALIBRATION
-                else []
-            ),
-            intrinsics=f"{RESULTS}/camera/intrinsics.json",
-            truth_colour=expand(f"{TRUTH}/colour/{{scan}}.npz", scan=COLOUR_SCAN_IDS),
-            colour_choices=expand(
-                f"{RESULTS}/colour/{{scan}}.npz", scan=COLOUR_SCAN_IDS
-            ),
+            unpack(evaluate_inputs),
         output:
             evaluation=f"{RESULTS}/evaluate/evaluation.json",
+            topview=f"{RESULTS}/evaluate/topview.png",
         log:
             f"{LOGS}/evaluate.log",
         conda:
@@ -25,5 +13,11 @@ if SIMULATED:
         threads: 1
         params:
             extrinsic_days=EXTRINSIC_DAYS,
+            truth_driver=TRUTH_DRIVER,
+            truth_stems=truth_stems(),
+            scan_ids=SCAN_IDS,
+            pose_sources=POSE_SOURCES,
+            pair_sources=PAIR_SOURCES,
+            site=SITE,
         script:
             "../evaluate.py"

@@ -1,0 +1,46 @@
+"""Top-view plots of a registered model with the scan positions each pose source found."""
+
+from __future__ import annotations
+
+import numpy as np
+
+STYLES = {  # source -> (colour, marker)
+    "truth": ("black", "o"),
+    "odometry": ("tab:red", "s"),
+    "odometry_wheels": ("tab:pink", "x"),
+    "tracking": ("tab:orange", "D"),
+    "fbr": ("tab:green", "^"),
+    "icp": ("tab:purple", "v"),
+    "global": ("tab:blue", "+"),
+    "prior": ("tab:grey", "."),
+}
+
+
+def plot_topview(path: str, model_xy: np.ndarray, trajectories: dict[str, list[np.ndarray]], labels: list[str],
+                 title: str) -> None:  # fmt: skip
+    """``model_xy``: (N, 2) points (reduced) of the model; ``trajectories``: source -> per scan (x, y) or
+    None (not placed), in campaign order; ``labels``: scan ids (written beside the truth's positions)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 8), dpi=120)
+    if len(model_xy):
+        ax.scatter(model_xy[:, 0], model_xy[:, 1], s=0.05, c="0.6", lw=0, rasterized=True)
+    for name, positions in trajectories.items():
+        colour, marker = STYLES.get(name, ("tab:brown", "*"))
+        xy = np.array([p if p is not None else (np.nan, np.nan) for p in positions], dtype=float)
+        ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=0.8, alpha=0.7)
+        ax.plot(xy[:, 0], xy[:, 1], marker, color=colour, ms=5, mfc="none" if marker not in "+x." else colour, label=name)
+        if name == "truth":
+            for label, (x, y) in zip(labels, xy):
+                ax.annotate(label, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=6)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m), frame of the reference scan")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

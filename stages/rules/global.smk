@@ -1,0 +1,24 @@
+if REGISTER:
+
+    rule global_registration:
+        input:
+            scans=SCAN_FILES,
+            initial=pose_file("icp"),
+            graph=f"{RESULTS}/registration/graph.json",
+        output:
+            poses=pose_file("global"),
+            report=f"{RESULTS}/registration/global.json",
+        log:
+            f"{LOGS}/global.log",
+        benchmark:
+            f"{BENCH}/global.tsv"
+        conda:
+            ENV
+        threads: 2
+        resources:
+            mem_mb=6000,
+        params:
+            scan_ids=SCAN_IDS,
+            optimisation=STAGES.get("global", {}),
+        script:
+            "../global_registration.py"
