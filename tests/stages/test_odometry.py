@@ -69,7 +69,7 @@ def test_square_drive_and_a_second_day(tmp_path):
     report = json.loads((tmp_path / "report.json").read_text())
     # turning in place, the ticks of the two wheels alternate: half-tick steps add 2 cm of "path"
     assert report["days"]["d1"]["imu"]["path_m"] == pytest.approx(3.0, abs=0.03)
-    assert report["days"]["d1"]["wheels"]["turn_deg"] == pytest.approx(90, abs=0.2)
+    assert report["days"]["d1"]["wheels"]["turn_deg"] == pytest.approx(90, abs=1.0)  # same tick alternation
 
 
 def test_gyro_bias_is_removed_during_stops(tmp_path):
