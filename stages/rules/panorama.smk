@@ -17,6 +17,6 @@ if HAS_FBR:
             mem_mb=3000,
         params:
             scan_id=lambda w: w.scan,
-            panorama=STAGES.get("panorama", {}),
+            panorama=STAGES["panorama"],
         script:
             "../panorama.py"
