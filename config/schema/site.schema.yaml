@@ -98,6 +98,8 @@ properties:
             default: 32
             description: Number of equal bins from 0 to the largest range in the import summary's range histogram.
       odometry: {$ref: "odometry.schema.yaml", default: {}}
+      markers: {$ref: "markers.schema.yaml", default: {}}
+      tracking: {$ref: "tracking.schema.yaml", default: {}}
       panorama: {$ref: "panorama.schema.yaml", default: {}}
       pairs: {$ref: "pairs.schema.yaml", default: {}}
       icp: {$ref: "icp.schema.yaml", default: {}}

@@ -12,7 +12,7 @@ if HAS_TRACKING:
         threads: 1
         params:
             scan_id=lambda w: w.scan,
-            markers=STAGES.get("markers", {}),
+            stage=STAGES["markers"],
         script:
             "../markers.py"
 
@@ -32,7 +32,6 @@ if HAS_TRACKING:
         params:
             scan_ids=SCAN_IDS,
             day_ids=TRACKING_DAY_IDS,
-            day_scans={d: [s["id"] for s in DAYS[d]["scans"]] for d in TRACKING_DAY_IDS},
-            tracking=STAGES.get("tracking", {}),
+            stage=STAGES["tracking"],
         script:
             "../tracking.py"
