@@ -102,6 +102,7 @@ properties:
       tracking: {$ref: "tracking.schema.yaml", default: {}}
       panorama: {$ref: "panorama.schema.yaml", default: {}}
       pairs: {$ref: "pairs.schema.yaml", default: {}}
+      fbr: {$ref: "fbr.schema.yaml", default: {}}
       icp: {$ref: "icp.schema.yaml", default: {}}
       graph: {$ref: "graph.schema.yaml", default: {}}
       colour:

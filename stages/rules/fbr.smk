@@ -20,6 +20,6 @@ if HAS_FBR:
             mem_mb=6000,
         params:
             scan_ids=SCAN_IDS,
-            fbr=STAGES.get("fbr", {}),
+            fbr=STAGES["fbr"],
         script:
             "../fbr.py"
