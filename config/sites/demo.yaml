@@ -70,3 +70,8 @@ simulation:
         - {id: scan004, at: [5.5, 5.0, 0]}
         - {id: scan005, at: [2.5, 5.0, 90]}
         - {id: scan006, at: [2.5, 7.3, -90]}
+stages:
+  # FBR alone gives ICP its start (no odometry: each day's parking offset is decimetres); ICP's pairs
+  # stay well below the thinnest wall (0.3 m), so the two faces of a wall are never paired.
+  panorama: {projections: [equirectangular, mercator]}
+  icp: {initial: fbr, max_pair_distance_m: 0.1, voxel_m: 0.05, normal_radius_m: 0.15}

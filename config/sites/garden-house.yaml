@@ -206,3 +206,8 @@ simulation:
         - {id: scan056, at: [-4.8, 7.0, 180]}
         - {id: scan057, at: [-12.0, 7.0, 180]}
         - {id: scan058, at: [38.0, 7.0, 0]}
+stages:
+  # FBR gives ICP its start (the later days begin with long curvy drives: odometry is decimetres off);
+  # ICP's pairs stay below the thinnest wall (the 0.2 m partition between n2 and n3).
+  panorama: {projections: [equirectangular]}
+  icp: {initial: fbr, max_pair_distance_m: 0.1, voxel_m: 0.05, normal_radius_m: 0.15}
