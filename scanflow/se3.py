@@ -97,3 +97,67 @@ def from_rows(rows, *, where: str = "pose") -> np.ndarray:
     if not is_rigid(T, tol=1e-5):
         raise ValueError(f"{where} is not a rigid 4x4 transform (proper rotation, last row 0 0 0 1)")
     return T
+
+
+# -- vectorised SO(3)/SE(3) helpers for the pose-graph optimiser (scanflow.posegraph) -------------------
+# Perturbations act on the right: T <- T @ make(so3_exp(phi), rho), the increment ordered [rho; phi]
+# (translation first, as g2o's information matrices).
+
+_SMALL_ANGLE = 1e-4  # below this the closed forms lose digits and the Taylor series take over
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """[v]x for (3,) or (N, 3): the matrix with [v]x u = v x u; shape (3, 3) or (N, 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """Rotation matrices of rotation vectors (axis times angle, rad): (3,) -> (3, 3), (N, 3) -> (N, 3, 3)."""
+    phi = np.asarray(phi, dtype=float)
+    return Rotation.from_rotvec(phi.reshape(-1, 3)).as_matrix().reshape(phi.shape[:-1] + (3, 3))
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vectors (angle in [0, pi]) of rotation matrices: (3, 3) -> (3,), (N, 3, 3) -> (N, 3)."""
+    R = np.asarray(R, dtype=float)
+    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
+
+
+def so3_right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
+    """Jr^-1(phi), with Log(Exp(phi) Exp(d)) = phi + Jr^-1(phi) d + O(d^2); shapes as :func:`skew`.
+
+    Jr^-1 = I + [phi]x / 2 + (1 / theta^2 - (1 + cos theta) / (2 theta sin theta)) [phi]x^2.
+    """
+    phi = np.asarray(phi, dtype=float)
+    theta = np.linalg.norm(phi, axis=-1)
+    small = theta < _SMALL_ANGLE
+    t = np.where(small, 1.0, theta)
+    c = np.where(small, 1.0 / 12.0 + theta**2 / 720.0, 1.0 / t**2 - (1.0 + np.cos(t)) / (2.0 * t * np.sin(t)))
+    S = skew(phi)
+    return np.eye(3) + 0.5 * S + c[..., None, None] * (S @ S)
+
+
+def compose_right(T: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """T @ make(so3_exp(phi), rho) for poses (N, 4, 4) or (4, 4) and increments [rho; phi] (N, 6) or (6,)."""
+    T = np.asarray(T, dtype=float)
+    delta = np.asarray(delta, dtype=float)
+    D = np.zeros(delta.shape[:-1] + (4, 4))
+    D[..., :3, :3] = so3_exp(delta[..., 3:])
+    D[..., :3, 3] = delta[..., :3]
+    D[..., 3, 3] = 1.0
+    return T @ D
+
+
+def inverse_many(T: np.ndarray) -> np.ndarray:
+    """Inverses of rigid transforms (N, 4, 4) without general matrix inverses."""
+    T = np.asarray(T, dtype=float)
+    Ri = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = Ri
+    out[..., :3, 3] = -(Ri @ T[..., :3, 3, None])[..., 0]
+    out[..., 3, 3] = 1.0
+    return out

@@ -105,6 +105,7 @@ properties:
       fbr: {$ref: "fbr.schema.yaml", default: {}}
       icp: {$ref: "icp.schema.yaml", default: {}}
       graph: {$ref: "graph.schema.yaml", default: {}}
+      global: {$ref: "global.schema.yaml", default: {}}
       colour:
         type: object
         additionalProperties: false

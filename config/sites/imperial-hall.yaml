@@ -99,3 +99,7 @@ simulation:
         - {id: scan008, at: [26.0, 5.0, 120]}
         - {id: scan009, at: [25.0, 12.5, 180]}
         - {id: scan010, at: [19.5, 14.5, -120]}
+stages:
+  # The paper's set-up for the hall: the tracking system gives ICP its start; FBR runs beside it to be compared.
+  panorama: {projections: [equirectangular]}
+  icp: {initial: tracking, max_pair_distance_m: 0.1, voxel_m: 0.05, normal_radius_m: 0.15}

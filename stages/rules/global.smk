@@ -19,6 +19,6 @@ if REGISTER:
             mem_mb=6000,
         params:
             scan_ids=SCAN_IDS,
-            optimisation=STAGES.get("global", {}),
+            params=STAGES["global"],
         script:
             "../global_registration.py"
