@@ -30,6 +30,8 @@ class CalibrationParams:
     reject_min_m: float = 0.01  # ... and more than this (translation) ...
     reject_min_deg: float = 0.1  # ... or this (rotation) is dropped from the average
     min_scans: int = 1  # fewer scans left for the average: the calibration fails
+    consensus_m: float | None = None  # X from the largest group of scans whose X_i agree within this ...
+    consensus_deg: float = 0.1  # ... and this (None: all scans start the average)
 
     @classmethod
     def from_dict(cls, values: dict | None) -> "CalibrationParams":
@@ -101,6 +103,27 @@ def deviations(X_i: dict[str, np.ndarray], X: np.ndarray) -> dict[str, tuple[flo
     return out
 
 
+def consensus(X_i: dict[str, np.ndarray], used: list[str], p: "CalibrationParams") -> tuple[list[str], dict[str, str]]:
+    """The largest group of scans whose X_i lie within (consensus_m, consensus_deg) of one of them (ties:
+    the tighter group). A standing sensor's multipath bias differs from stop to stop, so biased scans
+    scatter while clean ones agree: the mean of all would carry every bias, the consensus drops them."""
+    T = np.stack([X_i[s] for s in used])
+    dt = np.linalg.norm(T[:, None, :3, 3] - T[None, :, :3, 3], axis=2)
+    rel = np.einsum("iab,jac->ijbc", T[:, :3, :3], T[:, :3, :3])  # R_i^T R_j
+    dr = np.arccos(np.clip((np.trace(rel, axis1=2, axis2=3) - 1) / 2, -1.0, 1.0))
+    near = (dt <= p.consensus_m) & (dr <= np.radians(p.consensus_deg))
+    size = near.sum(axis=1)
+    spread = np.where(near, dt, 0.0).sum(axis=1)
+    j = min(range(len(used)), key=lambda k: (-size[k], spread[k]))
+    if size[j] < max(2, p.min_scans):
+        return used, {}  # no two scans agree: no majority to judge by, the outlier test decides
+    keep = [s for k, s in enumerate(used) if near[j, k]]
+    rejected = {s: f"X_i is {dt[j, k] * 1000:.1f} mm and {np.degrees(dr[j, k]):.3f} deg from {used[j]}'s, outside "
+                   f"the consensus of {len(keep)} scans ({p.consensus_m * 1000:.1f} mm, {p.consensus_deg} deg)"
+                for k, s in enumerate(used) if not near[j, k]}  # fmt: skip
+    return keep, rejected
+
+
 def average_offsets(X_i: dict[str, np.ndarray], params: CalibrationParams | None = None):
     """X from the per-scan offsets, dropping outlier scans one at a time (worst first).
 
@@ -112,6 +135,8 @@ def average_offsets(X_i: dict[str, np.ndarray], params: CalibrationParams | None
     if len(used) < max(1, p.min_scans):
         raise ValueError(f"{len(used)} scan(s) with matched markers, at least {max(1, p.min_scans)} needed")
     rejected: dict[str, str] = {}
+    if p.consensus_m is not None and len(used) > 2:
+        used, rejected = consensus(X_i, used, p)
     while True:
         X = mean_pose(np.stack([X_i[s] for s in used]))
         dev = deviations({s: X_i[s] for s in used}, X)

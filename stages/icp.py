@@ -40,14 +40,33 @@ def pairs_to_register(scan_ids: list[str], initial_pairs: str | None) -> list[di
     return pairs
 
 
+def coarse_to_fine(a, b, start, params: IcpParams, schedule: list[float]):
+    """ICP at each distance of ``schedule`` (coarse first), then at the final ``max_pair_distance_m``: a
+    rough start (odometry) first moves by decimetres, the last pass keeps pairs below the thinnest wall."""
+    import dataclasses
+
+    T = start
+    for d in schedule:
+        step = register_pair(a, b, T, dataclasses.replace(params, max_pair_distance_m=d, min_overlap=0.0))
+        if step.T_a_b is None:
+            return step
+        T = step.T_a_b
+    return register_pair(a, b, T, params)
+
+
 def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str, params: dict,
-        out_poses: str, out_pairs: str, initial_pairs: str | None = None) -> None:  # fmt: skip
+        out_poses: str, out_pairs: str, initial_pairs: str | None = None,
+        fallback: dict[str, str] | None = None) -> None:  # fmt: skip
+    """``fallback``: source name -> pose file, tried in order for a pair the initial source cannot start
+    (a scan it did not place), with the coarse-to-fine schedule ``fallback_schedule_m``."""
     log = logging.getLogger("scanflow.icp")
+    fallback_poses = {name: load_poses(path) for name, path in (fallback or {}).items()}
+    schedule = list(params.get("fallback_schedule_m", []))
     residual = params.get("residual", {"max_range_m": 5.0, "max_distance_m": 0.25})
     compare = params.get("compare_with")
     relative = params.get("initial_relative", True)
     try:
-        icp_params = IcpParams.from_dict({k: v for k, v in params.items() if k not in ("residual", "compare_with", "initial", "enabled", "initial_relative")})
+        icp_params = IcpParams.from_dict({k: v for k, v in params.items() if k not in ("residual", "compare_with", "initial", "enabled", "initial_relative", "fallback", "fallback_schedule_m", "reconnect_candidates")})
     except (TypeError, ValueError) as e:
         raise ScanflowError(None, "stages.icp", str(e)) from None
     init = load_poses(initial)
@@ -56,27 +75,59 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
         raise ScanflowError(initial, reference, "the initial poses do not hold the reference scan")
     xyz = {s: read_scan(path).xyz for s, path in zip(scan_ids, scans)}
     records = []
+    order = {s: k for k, s in enumerate(scan_ids)}
     placed = {reference: init[reference]}  # ICP poses so far, for absolute starts
     todo = pairs_to_register(scan_ids, initial_pairs)
     for k, item in enumerate(todo):
         a, b = item["pair"]
-        if a not in init or b not in init:
+        source = next((n for n, P in [(initial_source, init)] + list(fallback_poses.items()) if a in P and b in P), None)
+        if source is None:
             missing = [s for s in (a, b) if s not in init]
-            record = item | {"status": "failed", "reason": f"no initial pose for {', '.join(missing)} in {initial_source}"}
-        else:
+            record = item | {"status": "failed", "start": None,
+                             "reason": f"no initial pose for {', '.join(missing)} in {initial_source}"
+                             + (f" or {', '.join(fallback_poses)}" if fallback_poses else "")}  # fmt: skip
+        elif source == initial_source:
             # relative: the previous scan's correction carries over to the next (3DTK's sequential ICP);
             # absolute: each scan starts at its own initial pose (turntable angles do not accumulate errors)
             start = placed[a] if not relative and a in placed else init[a]
             result = register_pair(xyz[a], xyz[b], se3.inverse(start) @ init[b], icp_params)
-            record = item | result.record()
+            record = item | {"start": source} | result.record()
+        else:
+            P = fallback_poses[source]
+            result = coarse_to_fine(xyz[a], xyz[b], se3.inverse(P[a]) @ P[b], icp_params, schedule)
+            record = item | {"start": source} | result.record()
             if result.status == "registered" and b not in placed and a in placed:
                 placed[b] = placed[a] @ result.T_a_b
         records.append(record)
-        log.info("pair %d/%d %s-%s (%s): %s%s", k + 1, len(todo), a, b, item["kind"], record["status"],
+        log.info("pair %d/%d %s-%s (%s, from %s): %s%s", k + 1, len(todo), a, b, item["kind"], record["start"], record["status"],
                  f", overlap {record['overlap']:.1%}, rms {record['rms_m'] * 100:.2f} cm, {record['seconds']:.2f} s"
                  if "overlap" in record else f": {record['reason']}")  # fmt: skip
     registered = [r for r in records if r["status"] == "registered"]
     poses = chain_poses(scan_ids, registered, init[reference])
+    attempts = []
+    if fallback_poses and params.get("reconnect_candidates", 0):
+        # scans no pair placed: match them to their nearest placed scans by the fallback poses (the ICP
+        # analogue of FBR's reconnection); failed attempts are listed apart, they are not graph pairs
+        for b in [s for s in scan_ids if s not in poses]:
+            source = next((n for n, P in fallback_poses.items() if b in P), None)
+            if source is None:
+                continue
+            P = fallback_poses[source]
+            near = sorted((s for s in poses if s in P), key=lambda s: np.linalg.norm(P[s][:3, 3] - P[b][:3, 3]))
+            for a in near[: params["reconnect_candidates"]]:
+                result = coarse_to_fine(xyz[a], xyz[b], se3.inverse(P[a]) @ P[b], icp_params, schedule)
+                record = {"pair": [a, b] if order[a] < order[b] else [b, a], "kind": "reconnect", "start": source}
+                if order[a] > order[b] and result.T_a_b is not None:
+                    result.T_a_b = se3.inverse(result.T_a_b)
+                record |= result.record()
+                log.info("reconnect %s-%s (from %s): %s%s", *record["pair"], source, record["status"],
+                         f", overlap {record['overlap']:.1%}" if record["status"] == "registered" else f": {record['reason']}")  # fmt: skip
+                if result.status == "registered":
+                    records.append(record)
+                    registered.append(record)
+                    poses = chain_poses(scan_ids, registered, init[reference])
+                    break
+                attempts.append(record)
     lost = [s for s in scan_ids if s not in poses]
     if lost:
         log.warning("no registered pair reaches %s: left out of the ICP poses", ", ".join(lost))
@@ -98,7 +149,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
         residuals.append(entry)
     failed = [[r["pair"][0], r["pair"][1], r["reason"]] for r in records if r["status"] == "failed"]
     write_json(out_pairs, {"initial_source": initial_source, "pairs": records, "overlap_residual": residuals,
-                           "failed": failed, "unplaced": lost, "parameters": params})  # fmt: skip
+                           "failed": failed, "unplaced": lost, "attempts": attempts, "parameters": params})  # fmt: skip
     write_json(out_poses, {s: se3.to_rows(T) for s, T in poses.items()})
 
 
@@ -109,6 +160,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--initial", required=True, help="poses/<source>.json the pairs start from")
     p.add_argument("--initial-source", required=True, help="its name: odometry, tracking, fbr or prior")
     p.add_argument("--initial-pairs", help="registration/fbr.json: its registered non-sequential pairs are matched too")
+    p.add_argument("--fallback", nargs="*", default=[], metavar="SOURCE=FILE",
+                   help="pose sources for pairs the initial source cannot start, in order")
     p.add_argument("--params", required=True, help="JSON file: the stages.icp section")
     p.add_argument("--out-poses", required=True)
     p.add_argument("--out-pairs", required=True)
@@ -117,6 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _from_cli(kwargs: dict) -> dict:
     kwargs["params"] = read_json(kwargs["params"])
+    bad = [f for f in kwargs["fallback"] if "=" not in f]
+    if bad:
+        raise SystemExit(f"--fallback: expected SOURCE=FILE, got {bad[0]!r}")
+    kwargs["fallback"] = dict(f.split("=", 1) for f in kwargs["fallback"])
     return kwargs
 
 
@@ -124,6 +181,7 @@ def _from_snakemake(smk) -> dict:
     return dict(scans=list(smk.input.scans), scan_ids=list(smk.params.scan_ids), initial=smk.input.initial,
                 initial_source=smk.params.initial_source, params=dict(smk.params.icp),
                 initial_pairs=getattr(smk.input, "initial_pairs", None), out_poses=smk.output.poses,
+                fallback=dict(zip(smk.params.fallback, smk.input.get("fallback", []))),
                 out_pairs=smk.output.pairs)  # fmt: skip
 
 

@@ -6,6 +6,17 @@ additionalProperties: false
 properties:
   enabled: {type: boolean, default: true, description: "Register the scans (ICP and the global optimisation); false for a set of unrelated scans."}
   initial: {enum: [prior, odometry, tracking, fbr], default: prior, description: "Pose source the pairs start from."}
+  fallback:
+    type: array
+    default: []
+    items: {enum: [prior, odometry, tracking]}
+    description: "Pose sources, in order, that start a pair the initial source cannot (a scan it did not place: FBR fails on plain plaster and floors), with the coarse-to-fine schedule below."
+  fallback_schedule_m:
+    type: array
+    default: [0.5, 0.25]
+    items: {type: number, exclusiveMinimum: 0}
+    description: "Pair distances of the ICP passes before the final one (max_pair_distance_m) for a pair started from a fallback source (odometry is decimetres off after a slippery floor)."
+  reconnect_candidates: {type: integer, minimum: 0, default: 3, description: "With a fallback source: a scan no pair placed is matched to this many of its nearest placed scans (by the fallback poses), coarse to fine; the first registration places it."}
   initial_relative: {type: boolean, default: true, description: "true: a pair starts from the initial source's relative pose (the previous scan's correction carries over, as in 3DTK); false: the new scan starts at its own initial pose next to the registered previous one (priors that do not accumulate errors, like turntable angles)."}
   method: {enum: [point_to_plane, point_to_point], default: point_to_plane, description: "Point-to-plane converged closer on the 3DTK scans (3.45/3.68 cm against 3.41/4.11 cm overlap residual)."}
   max_pair_distance_m: {type: number, exclusiveMinimum: 0, default: 0.25, description: "Closest-point pairs farther apart are dropped. After FBR keep it below the thinnest wall, or ICP pulls the two faces of a wall together."}

@@ -85,6 +85,8 @@ properties:
       noise_m: {type: number, minimum: 0, default: 0.0005}
       noise_deg: {type: number, minimum: 0, default: 0.01}
       reflection_gain: {type: number, minimum: 0, default: 20}
+      multipath_m: {type: number, minimum: 0, default: 0.0, description: "Sigma per axis (per unit reflection sum) of a bias constant over each stop: reflections from windows and chandeliers that a standing sensor sees all the time."}
+      multipath_deg: {type: number, minimum: 0, default: 0.0}
   calibration:
     type: object
     additionalProperties: false

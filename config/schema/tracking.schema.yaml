@@ -20,3 +20,5 @@ properties:
   reject_min_m: {type: number, minimum: 0, default: 0.01, description: Translation deviation a scan may always have.}
   reject_min_deg: {type: number, minimum: 0, default: 0.1, description: Rotation deviation a scan may always have.}
   min_scans: {type: integer, minimum: 1, default: 1, description: Fewer scans left for the average and the calibration fails.}
+  consensus_m: {type: [number, "null"], exclusiveMinimum: 0, default: null, description: "X is averaged over the largest group of scans whose X_i agree within this and consensus_deg (a standing sensor's multipath bias differs per stop: biased scans scatter, clean ones agree); null (default): all scans start the average, the outlier test alone decides."}
+  consensus_deg: {type: number, exclusiveMinimum: 0, default: 0.1, description: Rotation tolerance of the consensus.}

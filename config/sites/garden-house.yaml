@@ -210,4 +210,6 @@ stages:
   # FBR gives ICP its start (the later days begin with long curvy drives: odometry is decimetres off);
   # ICP's pairs stay below the thinnest wall (the 0.2 m partition between n2 and n3).
   panorama: {projections: [equirectangular]}
-  icp: {initial: fbr, max_pair_distance_m: 0.1, voxel_m: 0.05, normal_radius_m: 0.15}
+  # Where FBR finds no features (plain plaster, plain floors) odometry starts ICP, coarse to fine.
+  icp: {initial: fbr, fallback: [odometry], fallback_schedule_m: [1.0, 0.5, 0.25], min_overlap: 0.1,
+        max_pair_distance_m: 0.1, voxel_m: 0.05, normal_radius_m: 0.15}

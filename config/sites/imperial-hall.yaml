@@ -81,7 +81,9 @@ simulation:
   mount: {height_m: 1.1, tilt_deg: -25}
   robot:
     start: [2.5, 9.0, 0]
-  tracking: {enabled: true}
+  # Reflections from the tall windows give a standing sensor a constant multipath bias (SENSORS.md: "much
+  # worse in practice" than the claimed +-0.25 mm): centimetres near the windows, little in the middle.
+  tracking: {enabled: true, multipath_m: 0.065, multipath_deg: 0.5}
   calibration: {captures_per_day: 3, step_deg: 0.05}
   days:
     - id: day1  # the west half
@@ -102,4 +104,6 @@ simulation:
 stages:
   # The paper's set-up for the hall: the tracking system gives ICP its start; FBR runs beside it to be compared.
   panorama: {projections: [equirectangular]}
+  # X from the scans that agree (the clean ones far from the windows), not the mean of every stop's bias.
+  tracking: {consensus_m: 0.005, consensus_deg: 0.1}
   icp: {initial: tracking, max_pair_distance_m: 0.1, voxel_m: 0.05, normal_radius_m: 0.15}

@@ -131,7 +131,7 @@ def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, wor
         calibration_truth[d] = _plan_calibration(sim, day_index, scene, camera, T_scan_camera0, robot_pose(*start) @ T_robot_scan, head_rows, tasks, rngs[f"{d}/calibration"])
         cam.write_head_angle_log(raw / "logs" / d / "head_angles.csv", sorted(head_rows, key=lambda r: r[3]))
         if tracking_on:
-            tparams = tracking.TrackingParams.from_dict({k: sim["tracking"][k] for k in ("noise_m", "noise_deg", "reflection_gain")})
+            tparams = tracking.TrackingParams.from_dict({k: sim["tracking"][k] for k in ("noise_m", "noise_deg", "reflection_gain", "multipath_m", "multipath_deg")})
             logged = tracking.tracking_log(stop_T, traj.stops, T_track_site, T_scan_sensor, scene.windows, scene.chandeliers, tparams, rngs[f"{d}/tracking"])
             tracking.write_tracking(raw / "tracking" / f"{d}.csv", logged)
 

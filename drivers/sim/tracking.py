@@ -7,7 +7,10 @@ that the tracking calibration recovers (CONTRACT.md): X = inv(T_track_sensor,i) 
 
 Noise: the claimed +-0.25 mm grows near windows and chandeliers (reflections, SENSORS.md): the sigma
 is scaled by 1 + gain * sum_k exp(-d_k^2 / (2 r^2)) over their centres, and outliers (multipath
-jumps) appear there with a probability proportional to the same sum.
+jumps) appear there with a probability proportional to the same sum. A sensor that stands still sees
+the same reflections all the time, so part of the error does not average out: per stop a constant
+multipath bias with sigma ``multipath_m`` (and ``multipath_deg``) times the reflection sum (SENSORS.md:
+"much worse in practice" than the claimed +-0.25 mm).
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ class TrackingParams:
     outlier_rate: float = 0.02  # outlier probability per sample = rate * the reflection sum (capped at 1)
     outlier_m: float = 0.02  # sigma per axis of an outlier's jump
     outlier_deg: float = 0.2
+    multipath_m: float = 0.0  # sigma per axis, per unit of the reflection sum, of a bias constant over a stop
+    multipath_deg: float = 0.0
 
     @classmethod
     def from_dict(cls, values: dict | None) -> "TrackingParams":
@@ -97,6 +102,8 @@ def tracking_log(
         scale = 1.0 + p.reflection_gain * s
         dt = rng.normal(0.0, p.noise_m * scale, (n, 3))
         dr = rng.normal(0.0, np.radians(p.noise_deg) * scale, (n, 3))
+        dt += rng.normal(0.0, p.multipath_m * s, 3)  # one draw per stop: the same reflections all along
+        dr += rng.normal(0.0, np.radians(p.multipath_deg) * s, 3)
         out = rng.uniform(size=n) < min(1.0, p.outlier_rate * s)
         dt += out[:, None] * rng.normal(0.0, p.outlier_m, (n, 3))
         dr += out[:, None] * rng.normal(0.0, np.radians(p.outlier_deg), (n, 3))

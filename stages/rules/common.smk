@@ -222,6 +222,7 @@ def odometry_days():
 
 def icp_inputs(wildcards):
     files = {"scans": SCAN_FILES, "initial": pose_file(INITIAL_SOURCE)}
+    files["fallback"] = [pose_file(s) for s in STAGES["icp"]["fallback"]]
     if INITIAL_SOURCE == "fbr":
         files["initial_pairs"] = f"{RESULTS}/registration/fbr.json"
     return files

@@ -18,6 +18,7 @@ if REGISTER:
         params:
             scan_ids=SCAN_IDS,
             initial_source=INITIAL_SOURCE,
+            fallback=STAGES["icp"]["fallback"],
             icp=STAGES["icp"],
         script:
             "../icp.py"
