@@ -34,3 +34,6 @@ simulation:
       scans:
         - {id: scan000, at: [1.8, 2.0, 0]}
         - {id: scan001, at: [4.2, 2.3, 30]}
+stages:
+  panorama: {projections: [equirectangular, mercator]}
+  icp: {initial: fbr, max_pair_distance_m: 0.1, voxel_m: 0.05, normal_radius_m: 0.15}

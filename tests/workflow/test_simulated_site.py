@@ -38,6 +38,20 @@ def test_tiny_is_generated_and_everything_imported(tmp_path):
     metrics = json.loads((results / "report" / "metrics.json").read_text())["import"]
     assert metrics["scans"] == len(scans) and metrics["calibration_captures"] == len(captures)
     assert metrics["photos"] == 6 * len(scans) + len(captures) and metrics["logs"] == 4
+    # The registration chain ran from the raw logs and scans alone and lands on the truth.
+    all_metrics = json.loads((results / "report" / "metrics.json").read_text())
+    reg = all_metrics["registration"]
+    assert reg["pairs"]["failed"] == [] and reg["pairs"]["registered"] >= 1 and reg["global_rms_m"] < 0.05
+    assert reg["fbr_inliers"]["min"] >= 12
+    errors = all_metrics["evaluation"]["registration"]
+    assert set(errors) >= {"prior", "odometry", "odometry_wheels", "fbr", "icp", "global"}
+    assert errors["fbr"]["trans_err_m"]["max"] < 0.05 and errors["fbr"]["rot_err_deg"]["max"] < 0.5
+    assert errors["global"]["trans_err_m"]["max"] < 0.01 and errors["global"]["rot_err_deg"]["max"] < 0.05
+    for source in ("odometry", "fbr", "icp", "global"):
+        poses = json.loads((results / "poses" / f"{source}.json").read_text())
+        assert sorted(poses) == sorted(scans), source
+    assert (results / "evaluate" / "topview.png").stat().st_size > 10_000
+    assert (results / "panoramas" / scans[0] / "mercator_reflectance.png").is_file()
     # Only what the robot brings home is in raw/: no ground truth there.
     assert not any("truth" in str(p) for p in (results / "raw").rglob("*"))
 
