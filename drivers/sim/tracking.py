@@ -102,8 +102,9 @@ def tracking_log(
         scale = 1.0 + p.reflection_gain * s
         dt = rng.normal(0.0, p.noise_m * scale, (n, 3))
         dr = rng.normal(0.0, np.radians(p.noise_deg) * scale, (n, 3))
-        dt += rng.normal(0.0, p.multipath_m * s, 3)  # one draw per stop: the same reflections all along
-        dr += rng.normal(0.0, np.radians(p.multipath_deg) * s, 3)
+        if p.multipath_m or p.multipath_deg:  # (no draw without: sites without multipath keep their data)
+            dt += rng.normal(0.0, p.multipath_m * s, 3)  # one draw per stop: the same reflections all along
+            dr += rng.normal(0.0, np.radians(p.multipath_deg) * s, 3)
         out = rng.uniform(size=n) < min(1.0, p.outlier_rate * s)
         dt += out[:, None] * rng.normal(0.0, p.outlier_m, (n, 3))
         dr += out[:, None] * rng.normal(0.0, np.radians(p.outlier_deg), (n, 3))
