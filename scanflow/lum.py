@@ -50,11 +50,11 @@ log = logging.getLogger("scanflow.global_registration")
 class GlobalParams:
     """The ``stages.global`` section (config/schema/global.schema.yaml holds the same defaults)."""
 
-    voxel_m: float = 0.05
+    voxel_m: float = 0.1
     max_range_m: float | None = None
     max_pair_distance_m: float = 0.1
     outer_iterations: int = 100
-    epsilon: float = 1e-5
+    epsilon: float = 1e-4
     inner_iterations: int = 20
     min_point_pairs: int = 50
     pairing: str = "mutual"

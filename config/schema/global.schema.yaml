@@ -10,10 +10,11 @@ properties:
   voxel_m:
     type: number
     minimum: 0
-    default: 0.05
+    default: 0.1
     description: >
       Edge of the voxel cubes the points are reduced to (one mean point per cube) before pairing; 0 keeps
-      every point. Smaller is slower and, on dense scans, not more accurate.
+      every point. Smaller is slower and, on dense scans, not more accurate (demo: 0.1 m gives 0.87 mm median
+      in 6 rounds and 11 s, 0.05 m 0.90 mm in 31 rounds and 243 s).
   max_range_m:
     type: [number, "null"]
     exclusiveMinimum: 0
@@ -34,9 +35,10 @@ properties:
   epsilon:
     type: number
     exclusiveMinimum: 0
-    default: 1.0e-5
+    default: 1.0e-4
     description: >
       Stop when no pose moved more than this in a round, in metres and in radians (both must be below it).
+      0.1 mm suits rooms scanned at a few mm noise; a sub-millimetre object (the bunny) needs less.
   inner_iterations:
     type: integer
     minimum: 1
