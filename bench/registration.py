@@ -7,6 +7,8 @@ Cases:
   parameters: point-to-plane, 5 m range, 25 cm pairs, 3 cm voxels), with its overlap residual;
 - icp-1m: one pair of 1M-point scans (two demo-scene positions simulated at 0.18 deg), 5 cm voxels;
 - fbr: one demo pair (scan000-scan001) from the imported scans and their panoramas (needs `make demo`);
+- g2o-garage: the real pose graph shared/data/g2o_parking_garage (1,661 poses, 6,275 edges) by the same
+  pose-graph optimiser, from the file's initial estimates (GTSAM's objective beside it when installed);
 - global-59: the global optimisation of 59 scans (garden-house's imported scans and ICP poses when
   they exist, else a synthetic 59-scan corridor of planes).
 Each case runs in a child process with OMP_NUM_THREADS=1 (one core); wall time is the best of
@@ -25,7 +27,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("SCANFLOW_DATA") or REPO.parent / "shared" / "data")
-CASES = ("icp-3dtk", "icp-1m", "fbr", "global-59")
+CASES = ("icp-3dtk", "icp-1m", "fbr", "global-59", "g2o-garage")
 
 
 def _icp_3dtk() -> dict:
@@ -109,9 +111,37 @@ def _global_59() -> dict:
             "note": f"{out['source']}: {out['iterations']} outer iterations, global RMS {100 * out['global_rms_m']:.2f} cm"}
 
 
+def _g2o_garage() -> dict:
+    from drivers import g2o
+    from scanflow import posegraph
+
+    graph = g2o.read(DATA / "g2o_parking_garage" / "parking-garage.g2o")
+    started = time.perf_counter()
+    poses, result = posegraph.optimise(graph)
+    seconds = time.perf_counter() - started
+    note = f"objective {result.initial_objective:.6g} -> {posegraph.objective(graph, poses):.10g} in {result.iterations} iterations"
+    try:
+        import gtsam
+        import numpy as np
+
+        path = str(DATA / "g2o_parking_garage" / "parking-garage.g2o")
+        factors, initial = gtsam.readG2o(path, True)
+        factors.add(gtsam.PriorFactorPose3(graph.ids[0], initial.atPose3(graph.ids[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+        lm = gtsam.LevenbergMarquardtParams()
+        lm.setRelativeErrorTol(1e-10)
+        lm.setAbsoluteErrorTol(1e-10)
+        t0 = time.perf_counter()
+        solved = gtsam.LevenbergMarquardtOptimizer(factors, initial, lm).optimize()
+        theirs = np.array([solved.atPose3(v).matrix() for v in graph.ids])
+        note += f"; GTSAM LM {posegraph.objective(graph, theirs):.10g} in {time.perf_counter() - t0:.2f} s"
+    except ImportError:
+        note += "; GTSAM not installed"
+    return {"seconds": seconds, "points": f"{len(graph.ids):,} poses, {len(graph.edges):,} edges", "note": note}
+
+
 def _child(case: str) -> None:
     sys.path.insert(0, str(REPO))
-    out = {"icp-3dtk": _icp_3dtk, "icp-1m": _icp_1m, "fbr": _fbr, "global-59": _global_59}[case]()
+    out = {"icp-3dtk": _icp_3dtk, "icp-1m": _icp_1m, "fbr": _fbr, "global-59": _global_59, "g2o-garage": _g2o_garage}[case]()
     out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps(out))
 
