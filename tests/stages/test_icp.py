@@ -116,3 +116,29 @@ def test_bad_parameter_is_named(threedtk):
     proc = run_icp(threedtk, site_icp_params() | {"bogus": 1})
     assert proc.returncode == 2 and "stages.icp" in proc.stderr and "bogus" in proc.stderr
     assert not (threedtk / "icp.json").exists() or json.loads((threedtk / "icp.json").read_text())
+
+
+def test_fallback_source_starts_pairs_the_initial_source_cannot(threedtk):
+    """The initial source lacks scan002 (as FBR on plain plaster): the fallback (odometry) starts the pair
+    coarse to fine and the chain still reaches scan002, to the same residual; without a fallback it is
+    'failed' with a reason and scan002 is left out."""
+    priors = json.loads((threedtk / "prior.json").read_text())
+    partial = threedtk / "partial"
+    partial.mkdir(exist_ok=True)
+    (partial / "initial.json").write_text(json.dumps({s: priors[s] for s in ("scan000", "scan001")}))
+    (threedtk / "params.json").write_text(json.dumps(site_icp_params() | {"fallback_schedule_m": [0.5, 0.25]}))
+    base = [sys.executable, str(SCRIPT), "--scans", *[str(threedtk / f"{s}.ply") for s in IDS], "--scan-ids", *IDS,
+            "--initial", str(partial / "initial.json"), "--initial-source", "fbr", "--params", str(threedtk / "params.json"),
+            "--out-poses", str(partial / "icp.json"), "--out-pairs", str(partial / "pairs.json")]  # fmt: skip
+    proc = subprocess.run(base + ["--fallback", f"odometry={threedtk / 'prior.json'}"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads((partial / "pairs.json").read_text())
+    assert [(p["start"], p["status"]) for p in out["pairs"]] == [("fbr", "registered"), ("odometry", "registered")]
+    assert out["overlap_residual"][1]["mean_m"] <= 0.040
+    assert sorted(json.loads((partial / "icp.json").read_text())) == IDS
+    proc = subprocess.run(base, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads((partial / "pairs.json").read_text())
+    assert out["pairs"][1]["status"] == "failed" and "no initial pose for scan002 in fbr" in out["pairs"][1]["reason"]
+    assert out["unplaced"] == ["scan002"] and "scan002" not in json.loads((partial / "icp.json").read_text())
+    assert "left out of the ICP poses" in proc.stderr
