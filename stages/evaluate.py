@@ -60,7 +60,8 @@ def evaluate_tracking(calibration: str, truth_tracking: str) -> dict:
     return {"trans_err_m": float(t), "rot_err_deg": float(np.degrees(r))}
 
 
-def write_topview(path: str, scans: list[str], scan_ids: list[str], truth: dict, estimates: dict, site: str) -> None:
+def write_topview(path: str, scans: list[str], scan_ids: list[str], truth: dict, estimates: dict, site: str,
+                  errors: dict | None = None) -> None:  # fmt: skip
     from scanflow.scanfile import read_scan
     from scanflow.topview import plot_topview
 
@@ -84,7 +85,8 @@ def write_topview(path: str, scans: list[str], scan_ids: list[str], truth: dict,
         trajectories[name] = [(to_ref @ poses[s])[:2, 3] if s in poses else None for s in scan_ids]
     with atomic_path(path) as tmp:
         plot_topview(str(tmp) + ".png", np.vstack(model) if model else np.zeros((0, 2)), trajectories, scan_ids,
-                     f"{site}: scan positions per pose source, model by {model_source}")  # fmt: skip
+                     f"{site}: scan positions per pose source, model by {model_source}",
+                     {n: {s: e["trans_err_m"] for s, e in v["per_scan"].items()} for n, v in (errors or {}).items() if n != "prior"})  # fmt: skip
         __import__("os").replace(str(tmp) + ".png", tmp)
 
 
@@ -180,7 +182,7 @@ def evaluate(
         if graph:
             result["failed_pairs"] = evaluate_failed_pairs(graph, scenario)
     if out_topview and truth:
-        write_topview(out_topview, scans or [], scan_ids, truth, estimates, site)
+        write_topview(out_topview, scans or [], scan_ids, truth, estimates, site, result.get("registration"))
     if tracking_calibration and truth_tracking:
         result["tracking_calibration"] = evaluate_tracking(tracking_calibration, truth_tracking)
         log.info("tracking calibration: %.2f mm, %.3f deg", 1000 * result["tracking_calibration"]["trans_err_m"],
