@@ -128,6 +128,17 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
                     poses = chain_poses(scan_ids, registered, init[reference])
                     break
                 attempts.append(record)
+    # a pair that failed from a poor start (odometry across a night) but whose scans other pairs placed:
+    # once more from the chain's poses; a success replaces the failure, the first attempt stays recorded
+    for k, record in enumerate(records):
+        a, b = record["pair"]
+        if record["status"] != "failed" or a not in poses or b not in poses:
+            continue
+        result = register_pair(xyz[a], xyz[b], se3.inverse(poses[a]) @ poses[b], icp_params)
+        if result.status == "registered":
+            log.info("pair %s-%s again from the chained poses: registered, overlap %.1f%%", a, b, 100 * result.overlap)
+            attempts.append(record)
+            records[k] = {"pair": [a, b], "kind": record["kind"], "start": "chain"} | result.record()
     lost = [s for s in scan_ids if s not in poses]
     if lost:
         log.warning("no registered pair reaches %s: left out of the ICP poses", ", ".join(lost))
