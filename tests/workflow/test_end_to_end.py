@@ -41,7 +41,16 @@ def test_3dtk_site_end_to_end_then_nothing_to_do(tmp_path, site_3dtk):
     assert proc.returncode == 0, proc.stderr[-3000:]
     results = tmp_path / "results" / "3dtk-dat"
     metrics = json.loads((results / "report" / "metrics.json").read_text())
-    assert metrics == {"import": {"scans": 3, "points_total": 3 * 81360}}
+    assert metrics["import"] == {"scans": 3, "points_total": 3 * 81360}
+    # the registration chain through the DAG: issue #4's 3DTK acceptance (REFERENCE_slam6d.md)
+    reg = metrics["registration"]
+    assert reg["pairs"]["failed"] == [] and reg["pairs"]["registered"] >= 2
+    (a, b) = reg["overlap_residual"]
+    assert a["mean_m"] <= 0.036 and b["mean_m"] <= 0.040 and a["kept_fraction"] >= 0.907 and b["kept_fraction"] >= 0.845
+    assert b["difference_m"]["3DTK slam6d run A"] < 0 and "prior" in b["difference_m"]
+    for source in ("prior", "icp", "global"):
+        assert sorted(json.loads((results / "poses" / f"{source}.json").read_text())) == ["scan000", "scan001", "scan002"]
+    assert 0 < reg["global_rms_m"] < 0.1
     for scan_id in ("scan000", "scan001", "scan002"):
         summary = json.loads((results / "import" / f"{scan_id}.json").read_text())
         assert summary["points"] == 81360 and summary["scan_id"] == scan_id and summary["day"] == "day1"
