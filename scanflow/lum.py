@@ -42,6 +42,7 @@ from scipy.spatial import cKDTree
 
 from scanflow import posegraph, se3
 from scanflow.errors import ScanflowError
+from scanflow.horn import horn as horn_closed_form
 
 log = logging.getLogger("scanflow.global_registration")
 
@@ -134,12 +135,8 @@ def reduce_points(xyz: np.ndarray, voxel_m: float, max_range_m: float | None = N
 
 
 def horn(m: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """The rigid X minimising sum |m_i - X d_i|^2 (closed form: SVD of the pairs' cross-covariance)."""
-    mc, dc = m.mean(axis=0), d.mean(axis=0)
-    U, _, Vt = np.linalg.svd((d - dc).T @ (m - mc))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return se3.make(R, mc - R @ dc)
+    """The rigid X minimising sum |m_i - X d_i|^2 (Horn's closed form, scanflow.horn)."""
+    return horn_closed_form(d, m)
 
 
 def pair_information(d: np.ndarray) -> np.ndarray:

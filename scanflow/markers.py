@@ -30,6 +30,7 @@ import logging
 import numpy as np
 from scipy import ndimage as ndi
 
+from scanflow.params import params_from_dict
 from scanflow import se3
 from scanflow.horn import horn, horn_batch
 
@@ -54,7 +55,7 @@ class DetectParams:
 
     @classmethod
     def from_dict(cls, values: dict | None) -> "DetectParams":
-        return _params(cls, values)
+        return params_from_dict(cls, values)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,16 +68,9 @@ class MatchParams:
 
     @classmethod
     def from_dict(cls, values: dict | None) -> "MatchParams":
-        return _params(cls, values)
+        return params_from_dict(cls, values)
 
 
-def _params(cls, values):
-    values = dict(values or {})
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ValueError(f"unknown parameter(s): {', '.join(unknown)}")
-    return cls(**values)
 
 
 # ---------------------------------------------------------------------------------------------------

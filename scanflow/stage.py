@@ -67,3 +67,13 @@ def day_files(items: list[str]) -> dict[str, str]:
     if bad:
         raise SystemExit(f"expected DAY=FILE, got {bad[0]!r}")
     return dict(item.split("=", 1) for item in items)
+
+
+def json_arg(text: str) -> dict:
+    """A ``--params`` command-line value: a JSON object, or ``@file`` holding one."""
+    import json
+
+    value = json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError("expected a JSON object")
+    return value

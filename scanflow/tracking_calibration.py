@@ -18,6 +18,7 @@ import dataclasses
 import numpy as np
 
 from scanflow import se3
+from scanflow.params import params_from_dict
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,12 +36,7 @@ class CalibrationParams:
 
     @classmethod
     def from_dict(cls, values: dict | None) -> "CalibrationParams":
-        values = dict(values or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown parameter(s): {', '.join(unknown)}")
-        return cls(**values)
+        return params_from_dict(cls, values)
 
 
 def rotation_deviation(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:

@@ -11,7 +11,6 @@ centres in the scanner frame. Which blob is which marker is the tracking stage's
 """
 
 import argparse
-import json
 import logging
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ from scanflow.errors import ScanflowError
 from scanflow.files import write_json
 from scanflow.markers import DetectParams, detect_blobs, make_grid
 from scanflow.scanfile import read_scan
-from scanflow.stage import main
+from scanflow.stage import json_arg, main
 
 
 def find_markers(scan: str, out_markers: str, scan_id: str | None = None, params: dict | None = None) -> None:
@@ -61,18 +60,11 @@ def find_markers(scan: str, out_markers: str, scan_id: str | None = None, params
     )
 
 
-def _json_arg(text: str) -> dict:
-    value = json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError("expected a JSON object")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stages/markers.py", description=__doc__.splitlines()[0])
     p.add_argument("scan", help="canonical scan (import/<scan>.ply)")
     p.add_argument("--scan-id", help="default: the scan's own id, else the file name")
-    p.add_argument("--params", type=_json_arg, help="the stages.markers config section as JSON (or @file)")
+    p.add_argument("--params", type=json_arg, help="the stages.markers config section as JSON (or @file)")
     p.add_argument("--out-markers", required=True, help="tracking/markers/<scan>.json")
     return p
 

@@ -17,7 +17,6 @@ used; ``scans_used``, ``scans_rejected``.
 """
 
 import argparse
-import json
 import logging
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from scanflow import se3
 from scanflow.errors import ScanflowError
 from scanflow.files import read_json, write_json
 from scanflow.markers import MatchParams, match_markers
-from scanflow.stage import main
+from scanflow.stage import json_arg, main
 from scanflow.tracking_calibration import (
     CalibrationParams,
     anchored_poses,
@@ -235,13 +234,6 @@ def calibrate_tracking(
     write_json(out_poses, {s: se3.to_rows(T) for s, T in poses.items()})
 
 
-def _json_arg(text: str) -> dict:
-    value = json.loads(Path(text[1:]).read_text() if text.startswith("@") else text)
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError("expected a JSON object")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stages/tracking.py", description=__doc__.splitlines()[0])
     p.add_argument("markers", nargs="+", help="tracking/markers/<scan>.json in campaign order, reference first")
@@ -249,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--logs", nargs="+", required=True, metavar="DAY=DIR", help="imported logs per day (import/logs/<day>)"
     )
     p.add_argument("--prior", required=True, help="poses/prior.json (the reference scan's pose)")
-    p.add_argument("--params", type=_json_arg, help="the stages.tracking config section as JSON (or @file)")
+    p.add_argument("--params", type=json_arg, help="the stages.tracking config section as JSON (or @file)")
     p.add_argument("--out-poses", required=True, help="poses/tracking.json")
     p.add_argument("--out-calibration", required=True, help="tracking/calibration.json")
     return p

@@ -20,13 +20,6 @@ The scene protocol every module relies on::
 """
 
 
-def params_from_dict(cls, values: dict | None, what: str):
-    """A parameter dataclass from a config mapping; unknown keys are refused (ValueError naming them)."""
-    import dataclasses
+from scanflow.params import params_from_dict  # noqa: E402  (the simulator's parameters use the shared helper)
 
-    values = dict(values or {})
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"unknown {what} parameter(s) {', '.join(unknown)}; expected one of: {', '.join(sorted(known))}")
-    return cls(**values)
+__all__ = ["params_from_dict"]
