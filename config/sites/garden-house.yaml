@@ -134,8 +134,10 @@ simulation:
       - {x: [-6.0, -0.4], y: [6.4, 7.6], slip: 0.15}
   tracking: {enabled: false}
   calibration: {captures_per_day: 3, step_deg: 0.05}
-  # the two outdoor scans, 50 m apart with the house between them
-  unregistrable_pairs: [[scan057, scan058]]
+  # the two outdoor scans, 50 m apart with the house between them; and the night between days 4 and 5:
+  # day 4 ends in the north hallway's west end, day 5 starts in the court (0.8 % of scan053's points
+  # lie within 10 cm of scan052's by the true poses: the sequential pair does not overlap)
+  unregistrable_pairs: [[scan057, scan058], [scan052, scan053]]
   days:
     - id: day1  # the court
       scans:
