@@ -354,12 +354,16 @@ def test_garden_house():
     for s in sim["robot"]["slippery"]:
         cx, cy = np.mean(s["x"]), np.mean(s["y"])
         assert any(r["x"][0] <= cx <= r["x"][1] and r["y"][0] <= cy <= r["y"][1] for r in hall_rooms), s
-    # exactly one unregistrable pair: the two outdoor scans, 45-55 m apart
-    (pair,) = sim["unregistrable_pairs"]
+    # two unregistrable pairs: the two outdoor scans, 45-55 m apart, and the night between days 4 and 5
+    # (day 5 starts in the court, day 4 ended in the north hallway: the sequential pair does not overlap)
+    pair, night = sim["unregistrable_pairs"]
     at = {s["id"]: s["at"] for s in scans_of(sim)}
     assert 45 <= math.dist(at[pair[0]][:2], at[pair[1]][:2]) <= 55
     assert all(room_of(scene, at[i])["outdoor"] for i in pair)
     assert sum(room_of(scene, a)["outdoor"] for a in at.values()) == 2
+    day4, day5 = sim["days"][3]["scans"], sim["days"][4]["scans"]
+    assert night == [day4[-1]["id"], day5[0]["id"]]
+    assert room_of(scene, at[night[0]])["id"] == "hall-north" and room_of(scene, at[night[1]])["id"] == "court"
 
 
 def test_imperial_hall():
