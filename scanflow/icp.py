@@ -114,7 +114,8 @@ def overlap_residual(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b: np.ndarray, ma
                      max_distance_m: float = 0.25) -> dict:  # fmt: skip
     """3DTK's judgement of a pair (shared/data/3dtk_dat/REFERENCE_slam6d.md): points of both scans within
     ``max_range_m`` at full resolution, b moved into a's frame, for every point of b its nearest point
-    of a; distances below ``max_distance_m`` kept: the kept fraction and their mean distance."""
+    of a; distances below ``max_distance_m`` kept: the kept fraction and their mean distance (None when
+    nothing is kept: the scans do not overlap)."""
     from scipy.spatial import cKDTree
 
     a = a_xyz[np.linalg.norm(a_xyz, axis=1) < max_range_m]
@@ -123,4 +124,4 @@ def overlap_residual(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b: np.ndarray, ma
     d, _ = cKDTree(a).query(b_in_a, k=1, distance_upper_bound=max_distance_m, workers=-1)
     kept = d < max_distance_m
     return {"kept_fraction": float(kept.mean()) if len(kept) else 0.0,
-            "mean_m": float(d[kept].mean()) if kept.any() else float("nan"), "points": int(len(b))}  # fmt: skip
+            "mean_m": float(d[kept].mean()) if kept.any() else None, "points": int(len(b))}  # fmt: skip

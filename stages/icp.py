@@ -29,6 +29,10 @@ def load_poses(path: str) -> dict[str, np.ndarray]:
     return {s: se3.from_rows(rows, where=f"{path}: {s}") for s, rows in read_json(path).items()}
 
 
+def _cm(value) -> str:
+    return "-" if value is None else f"{100 * value:.2f} cm"
+
+
 def pairs_to_register(scan_ids: list[str], initial_pairs: str | None) -> list[dict]:
     """Sequential pairs, then the non-sequential pairs the initial source registered (e.g. FBR's)."""
     pairs = [{"pair": list(p), "kind": "sequential"} for p in sequential_pairs(scan_ids)]
@@ -154,9 +158,10 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
                                                residual["max_distance_m"])  # fmt: skip
         if "icp" in entry:
             entry |= {"kept_fraction": entry["icp"]["kept_fraction"], "mean_m": entry["icp"]["mean_m"]}
-            entry["difference_m"] = {n: entry["icp"]["mean_m"] - entry[n]["mean_m"] for n in solutions if n != "icp" and n in entry}
-            log.info("overlap residual %s-%s: ICP %.1f%% kept, mean %.2f cm; %s", a, b, 100 * entry["kept_fraction"],
-                     100 * entry["mean_m"], ", ".join(f"{n} {100 * entry[n]['mean_m']:.2f} cm" for n in entry["difference_m"]))  # fmt: skip
+            entry["difference_m"] = {n: entry["icp"]["mean_m"] - entry[n]["mean_m"] for n in solutions
+                                     if n != "icp" and n in entry and None not in (entry["icp"]["mean_m"], entry[n]["mean_m"])}  # fmt: skip
+            log.info("overlap residual %s-%s: ICP %.1f%% kept, mean %s; %s", a, b, 100 * entry["kept_fraction"],
+                     _cm(entry["mean_m"]), ", ".join(f"{n} {_cm(entry[n]['mean_m'])}" for n in solutions if n != "icp" and n in entry))  # fmt: skip
         residuals.append(entry)
     failed = [[r["pair"][0], r["pair"][1], r["reason"]] for r in records if r["status"] == "failed"]
     write_json(out_pairs, {"initial_source": initial_source, "pairs": records, "overlap_residual": residuals,
