@@ -60,6 +60,7 @@ class GlobalParams:
     min_point_pairs: int = 50
     pairing: str = "mutual"
     method: str = "lm"
+    measurement: str = "point_to_plane"
 
 
 # key -> (kind, lower bound, bound included); the schema states the same bounds
@@ -72,6 +73,7 @@ _KINDS = {
     "inner_iterations": ("integer", 1, True),
     "min_point_pairs": ("integer", 3, True),
     "pairing": ("choice", ("mutual", "closest"), True),
+    "measurement": ("choice", ("point_to_point", "point_to_plane"), True),
     "method": ("choice", posegraph.METHODS, True),
 }
 
@@ -232,6 +234,33 @@ def optimise_scans(points: dict, poses: dict, edges: list, reference, params=Non
                                     mutual=p.pairing == "mutual", workers=workers))
         return found
 
+    normals = {}
+    if p.measurement == "point_to_plane":
+        import open3d as o3d
+
+        for s in ids:
+            pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud[s]))
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * max(p.voxel_m, 0.01), max_nn=30))
+            normals[s] = np.asarray(pc.normals)
+
+    def edge_measurement(k, edge):
+        """The edge's relative pose from its pairs: Horn's closed form (Borrmann's point-to-point
+        minimum) or, with ``measurement: point_to_plane``, Gauss-Newton on the distances of b's points
+        to the planes at a's (free of the bias of pairing voxel centres on different grids)."""
+        m, d = pairs[k][0], pairs[k][1]
+        if p.measurement == "point_to_point":
+            return horn(m, d)
+        a, b = edge
+        n = normals[a][trees[a].query(m)[1]]
+        X = se3.inverse(current[a]) @ current[b]
+        for _ in range(3):
+            q = d @ X[:3, :3].T + X[:3, 3]
+            A = np.hstack([np.cross(q, n), n])
+            r = np.einsum("ij,ij->i", n, q - m)
+            xi = np.linalg.lstsq(A, -r, rcond=None)[0]
+            X = se3.make(se3.so3_exp(xi[:3]), xi[3:]) @ X
+        return X
+
     before = pair_all(current)
     pairs = before
     iterations, converged, change_t, change_r = 0, False, math.inf, math.inf
@@ -242,7 +271,7 @@ def optimise_scans(points: dict, poses: dict, edges: list, reference, params=Non
             ids,
             np.array([current[s] for s in ids]),
             np.array([[ids.index(a), ids.index(b)] for _, (a, b) in active], dtype=np.int64),
-            np.array([horn(pairs[k][0], pairs[k][1]) for k, _ in active]),
+            np.array([edge_measurement(k, e) for k, e in active]),
             np.array([pair_information(pairs[k][1]) for k, _ in active]),
             fixed=[s for s in ids if s not in reached or s == reference],
         )

@@ -52,6 +52,6 @@ stages:
     voxel_m: 0.002
     tolerance_m: 0.002
     min_overlap: 0.3
-  global: {voxel_m: 0.001, max_pair_distance_m: 0.002, epsilon: 1.0e-6}
+  global: {voxel_m: 0.001, max_pair_distance_m: 0.002, epsilon: 1.0e-6, measurement: point_to_point}
 truth:
   poses: {file: bun.conf, driver: stanford-conf}

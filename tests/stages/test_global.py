@@ -262,7 +262,7 @@ def bunny():
             dist, _ = tree.query(moved, distance_upper_bound=0.002)
             if VIEWS.index(b) == i + 1 or np.mean(np.isfinite(dist)) > 0.10:
                 edges.append((a, b))
-    params = {"voxel_m": 0.001, "max_pair_distance_m": 0.002}
+    params = {"voxel_m": 0.001, "max_pair_distance_m": 0.002, "measurement": "point_to_point"}  # as the bunny site
     poses, report = lum.optimise_scans(points, icp, edges, VIEWS[0], params)
     truth = read_conf(folder / "bun.conf")
     return errors(icp, truth, VIEWS), errors(poses, truth, VIEWS), report, edges
