@@ -108,7 +108,7 @@ def _global_59() -> dict:
 
     out = lum.benchmark_59(REPO / "results" / "garden-house")
     return {"seconds": out["seconds"], "points": f"{out['scans']} scans, {out['edges']} edges",
-            "note": f"{out['source']}: {out['iterations']} outer iterations, global RMS {100 * out['global_rms_m']:.2f} cm"}
+            "note": f"{Path(out['source']).name}: {out['iterations']} outer iterations, global RMS {100 * out['global_rms_m']:.2f} cm"}
 
 
 def _g2o_garage() -> dict:
