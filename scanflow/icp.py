@@ -31,6 +31,7 @@ class IcpParams:
     normal_max_nn: int = 30
     min_points: int = 100
     min_overlap: float = 0.2  # share of b's points with a partner in a within the threshold
+    min_constraint_ratio: float = 0.1  # weakest / strongest translation constraint of the final pairs
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -55,6 +56,7 @@ class IcpResult:
     pairs: int
     points: tuple[int, int]  # points used in a and b after range cut and reduction
     seconds: float
+    constraint_ratio: float | None = None  # weakest / strongest translation constraint (1: a corner, 0: a plane)
 
     def record(self) -> dict:
         return {
@@ -66,6 +68,7 @@ class IcpResult:
             "point_pairs": int(self.pairs),
             "points": list(map(int, self.points)),
             "seconds": round(float(self.seconds), 3),
+            "constraint_ratio": None if self.constraint_ratio is None else round(float(self.constraint_ratio), 4),
         }
 
 
@@ -107,7 +110,27 @@ def register_pair(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b_init: np.ndarray, 
         return IcpResult("failed", f"overlap {out.fitness:.1%} below min_overlap {params.min_overlap:.0%} "
                          f"({pairs} point pairs within {params.max_pair_distance_m} m)", T, out.fitness,
                          out.inlier_rmse, pairs, n, seconds)  # fmt: skip
-    return IcpResult("registered", None, T, out.fitness, out.inlier_rmse, pairs, n, seconds)
+    ratio = constraint_ratio(a, b, T, np.asarray(out.correspondence_set), params)
+    if ratio < params.min_constraint_ratio:
+        # enough overlap but one direction held by little more than noise (a wall seen from outside, a
+        # featureless corridor): the pose may have slid along it, so this is no registration
+        return IcpResult("failed", f"degenerate geometry: the weakest translation is constrained {ratio:.3f} times the "
+                         f"strongest (< min_constraint_ratio {params.min_constraint_ratio})", T, out.fitness,
+                         out.inlier_rmse, pairs, n, time.perf_counter() - started, ratio)  # fmt: skip
+    return IcpResult("registered", None, T, out.fitness, out.inlier_rmse, pairs, n, time.perf_counter() - started, ratio)
+
+
+def constraint_ratio(a: o3d.geometry.PointCloud, b: o3d.geometry.PointCloud, T: np.ndarray, pairs: np.ndarray,
+                     params: IcpParams) -> float:  # fmt: skip
+    """Smallest over largest eigenvalue of the translation block of the point-to-plane Hessian
+    (sum n n^T over the final pairs, normals of a): how well the pairs pin the pose in every direction."""
+    if len(pairs) == 0:
+        return 0.0
+    if not a.has_normals():
+        a.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=params.normal_radius_m, max_nn=params.normal_max_nn))
+    n = np.asarray(a.normals)[pairs[:, 1]]
+    ev = np.linalg.eigvalsh(n.T @ n)
+    return float(ev[0] / ev[-1]) if ev[-1] > 0 else 0.0
 
 
 def overlap_residual(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b: np.ndarray, max_range_m: float = 5.0,

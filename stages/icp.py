@@ -100,8 +100,8 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
             P = fallback_poses[source]
             result = coarse_to_fine(xyz[a], xyz[b], se3.inverse(P[a]) @ P[b], icp_params, schedule)
             record = item | {"start": source} | result.record()
-            if result.status == "registered" and b not in placed and a in placed:
-                placed[b] = placed[a] @ result.T_a_b
+        if record["status"] == "registered" and b not in placed and a in placed:
+            placed[b] = placed[a] @ result.T_a_b
         records.append(record)
         log.info("pair %d/%d %s-%s (%s, from %s): %s%s", k + 1, len(todo), a, b, item["kind"], record["start"], record["status"],
                  f", overlap {record['overlap']:.1%}, rms {record['rms_m'] * 100:.2f} cm, {record['seconds']:.2f} s"

@@ -29,6 +29,7 @@ properties:
   normal_max_nn: {type: integer, minimum: 3, default: 30}
   min_points: {type: integer, minimum: 3, default: 100, description: A pair with fewer points after range cut and reduction fails.}
   min_overlap: {type: number, minimum: 0, maximum: 1, default: 0.2, description: "A pair whose share of matched points ends below this fails (it would not be a registration)."}
+  min_constraint_ratio: {type: number, minimum: 0, maximum: 1, default: 0.1, description: "A pair whose final point pairs constrain the weakest translation direction less than this times the strongest fails as degenerate (measured on garden-house: the outdoor scan seeing one wall 0.067, a false registration 0.3 m off; every correct pair 0.16 or more)."}
   residual:
     type: object
     additionalProperties: false

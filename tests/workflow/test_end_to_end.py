@@ -118,3 +118,20 @@ def test_lint_and_format_are_clean():
     if "raw folder not found" in lint.stderr:
         pytest.skip("the demo's raw data (3dtk_dat) is absent")
     assert lint.returncode == 0 and "Congratulations" in lint.stdout + lint.stderr, lint.stdout + lint.stderr
+
+
+def test_bunny_site_end_to_end(tmp_path, shared_data):
+    """The six turntable views through the DAG from priors 5 cm / 11 deg off (bun045): issue #4's bunny
+    acceptance against bun.conf (the evaluate stage reads it through the site's `truth` key): every
+    view within 1 mm and 0.3 deg, median at most 0.5 mm (the 0.1 deg median rotation is not reached:
+    0.18 deg, see tests/stages/test_global.py)."""
+    shared_data("stanford_bunny_range_scans")
+    proc = snakemake(tmp_path, REPO / "config" / "sites" / "bunny.yaml")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((tmp_path / "results" / "bunny" / "report" / "metrics.json").read_text())
+    e = metrics["evaluation"]["registration"]
+    assert e["prior"]["trans_err_m"]["max"] > 0.04 and e["prior"]["rot_err_deg"]["max"] > 10
+    g = e["global"]
+    assert g["scans_placed"] == 6 and g["trans_err_m"]["max"] <= 0.001 and g["rot_err_deg"]["max"] <= 0.3
+    assert g["trans_err_m"]["median"] <= 0.0005
+    assert metrics["registration"]["pairs"]["failed"] == []
