@@ -57,3 +57,18 @@ def sha256(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+def read_poses(path: str | Path) -> dict:
+    """A pose file (CONTRACT.md: scan id -> row-major 4x4 T_site_scan) as 4x4 arrays; a matrix that is not
+    a rigid transform raises a ScanflowError naming the file and the scan."""
+    from scanflow import se3
+
+    return {s: se3.from_rows(rows, where=f"{path}: {s}") for s, rows in read_json(path).items()}
+
+
+def write_poses(path: str | Path, poses: dict) -> None:
+    """Write scan id -> 4x4 array as a pose file, atomically."""
+    from scanflow import se3
+
+    write_json(path, {s: se3.to_rows(T) for s, T in poses.items()})

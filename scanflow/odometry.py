@@ -8,6 +8,18 @@ from __future__ import annotations
 
 import numpy as np
 
+from scanflow import se3
+
+
+def robot_pose(x: float, y: float, yaw: float, floor_z: float = 0.0) -> np.ndarray:
+    """T_frame_robot of a planar pose: (x, y) on the floor, heading ``yaw`` counter-clockwise about z up."""
+    return se3.from_axis_angle([0.0, 0.0, 1.0], yaw, [x, y, floor_z])
+
+
+def mount_transform(mount: dict) -> np.ndarray:
+    """T_robot_scan: the scanner origin ``height_m`` above the floor, tilted about the robot's y axis."""
+    return se3.from_axis_angle([0.0, 1.0, 0.0], np.radians(mount.get("tilt_deg", 0.0)), [0.0, 0.0, mount.get("height_m", 0.0)])
+
 
 def integrate_wheels(
     t,

@@ -13,7 +13,7 @@ import logging
 import numpy as np
 
 from scanflow import se3
-from scanflow.files import atomic_path, read_json, write_json
+from scanflow.files import atomic_path, read_json, read_poses, write_json
 from scanflow.pose_errors import pair_errors, source_errors
 from scanflow.stage import day_files, main
 
@@ -27,17 +27,13 @@ def read_truth_poses(path: str, driver: str, stems: dict[str, str] | None = None
 
         poses = read_conf(path)
         return {scan: poses[stem] for scan, stem in (stems or {}).items() if stem in poses}
-    return {s: se3.from_rows(T, where=f"{path}: {s}") for s, T in read_json(path).items()}
-
-
-def load_poses(path: str) -> dict[str, np.ndarray]:
-    return {s: se3.from_rows(T, where=f"{path}: {s}") for s, T in read_json(path).items()}
+    return read_poses(path)
 
 
 def evaluate_registration(truth: dict, sources: dict[str, str], scan_ids: list[str], odometry_report: str | None) -> dict:
     """Per pose source (and wheels-only odometry) the errors relative to the first scan."""
     reference = scan_ids[0]
-    estimates = {name: load_poses(path) for name, path in sources.items()}
+    estimates = {name: read_poses(path) for name, path in sources.items()}
     if odometry_report:
         report = read_json(odometry_report)
         estimates["odometry_wheels"] = {s: np.asarray(T, float) for s, T in report["poses_wheels"].items()}

@@ -21,7 +21,7 @@ import numpy as np
 
 from scanflow import fbr, se3
 from scanflow.errors import ScanflowError
-from scanflow.files import read_json, write_json
+from scanflow.files import read_json, write_json, write_poses
 from scanflow.scanfile import read_scan
 from scanflow.stage import main
 
@@ -85,7 +85,7 @@ def register_scans(
         f" (not placed: {', '.join(missing)})" if missing else "", time.perf_counter() - t_start,
     )  # fmt: skip
     write_json(out_pairs, doc)
-    write_json(out_poses, {s: se3.to_rows(T) for s, T in placed.items()})
+    write_poses(out_poses, placed)
 
 
 def read_candidates(path: str, scan_ids: list[str]) -> list[dict]:

@@ -9,7 +9,7 @@ import argparse
 import logging
 
 from scanflow import se3
-from scanflow.files import read_json, write_json
+from scanflow.files import read_json, read_poses, write_json
 from scanflow.pairgraph import close_pairs, ordered, overlap_fraction, reduced
 from scanflow.scanfile import read_scan
 from scanflow.stage import main
@@ -19,7 +19,7 @@ def graph(scans: list[str], scan_ids: list[str], icp_poses: str, icp_pairs: str,
           out_graph: str) -> None:  # fmt: skip
     log = logging.getLogger("scanflow.graph")
     order = {s: k for k, s in enumerate(scan_ids)}
-    poses = {s: se3.from_rows(T, where=f"{icp_poses}: {s}") for s, T in read_json(icp_poses).items()}
+    poses = read_poses(icp_poses)
     records = read_json(icp_pairs)["pairs"]
     edges = [{"pair": r["pair"], "kind": r["kind"], "source": "icp", "overlap": r["overlap"]}
              for r in records if r["status"] == "registered"]  # fmt: skip

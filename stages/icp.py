@@ -18,15 +18,11 @@ import numpy as np
 
 from scanflow import se3
 from scanflow.errors import ScanflowError
-from scanflow.files import read_json, write_json
+from scanflow.files import read_json, read_poses, write_json, write_poses
 from scanflow.icp import IcpParams, overlap_residual, register_pair
 from scanflow.pairgraph import chain_poses, sequential_pairs
 from scanflow.scanfile import read_scan
 from scanflow.stage import main
-
-
-def load_poses(path: str) -> dict[str, np.ndarray]:
-    return {s: se3.from_rows(rows, where=f"{path}: {s}") for s, rows in read_json(path).items()}
 
 
 def _cm(value) -> str:
@@ -64,7 +60,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
     """``fallback``: source name -> pose file, tried in order for a pair the initial source cannot start
     (a scan it did not place), with the coarse-to-fine schedule ``fallback_schedule_m``."""
     log = logging.getLogger("scanflow.icp")
-    fallback_poses = {name: load_poses(path) for name, path in (fallback or {}).items()}
+    fallback_poses = {name: read_poses(path) for name, path in (fallback or {}).items()}
     schedule = list(params.get("fallback_schedule_m", []))
     residual = params.get("residual", {"max_range_m": 5.0, "max_distance_m": 0.25})
     compare = params.get("compare_with")
@@ -73,7 +69,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
         icp_params = IcpParams.from_dict({k: v for k, v in params.items() if k not in ("residual", "compare_with", "initial", "enabled", "initial_relative", "fallback", "fallback_schedule_m", "reconnect_candidates")})
     except (TypeError, ValueError) as e:
         raise ScanflowError(None, "stages.icp", str(e)) from None
-    init = load_poses(initial)
+    init = read_poses(initial)
     reference = scan_ids[0]
     if reference not in init:
         raise ScanflowError(initial, reference, "the initial poses do not hold the reference scan")
@@ -166,7 +162,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
     failed = [[r["pair"][0], r["pair"][1], r["reason"]] for r in records if r["status"] == "failed"]
     write_json(out_pairs, {"initial_source": initial_source, "pairs": records, "overlap_residual": residuals,
                            "failed": failed, "unplaced": lost, "attempts": attempts, "parameters": params})  # fmt: skip
-    write_json(out_poses, {s: se3.to_rows(T) for s, T in poses.items()})
+    write_poses(out_poses, poses)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,18 +21,8 @@ from drivers import imu, scan_stops, wheels
 from scanflow import se3
 from scanflow.errors import ScanflowError
 from scanflow.files import read_json, write_json
-from scanflow.odometry import integrate_wheels, pose_at
+from scanflow.odometry import integrate_wheels, mount_transform, pose_at, robot_pose
 from scanflow.stage import main
-
-
-def robot_pose(x: float, y: float, theta: float) -> np.ndarray:
-    """T_frame_robot of a planar pose (x, y, heading theta about z up)."""
-    return se3.from_axis_angle([0.0, 0.0, 1.0], theta, [x, y, 0.0])
-
-
-def mount_transform(mount: dict) -> np.ndarray:
-    """T_robot_scan: the scanner ``height_m`` above the robot frame, tilted about the robot's y axis."""
-    return se3.from_axis_angle([0.0, 1.0, 0.0], np.radians(mount.get("tilt_deg", 0.0)), [0.0, 0.0, mount.get("height_m", 0.0)])
 
 
 def day_poses(log_dir: Path, scan_ids: list[str], robot: dict, use_imu: bool) -> tuple[dict, dict]:

@@ -11,7 +11,7 @@ import logging
 
 from scanflow import se3
 from scanflow.errors import ScanflowError
-from scanflow.files import read_json, write_json
+from scanflow.files import read_json, read_poses, write_json
 from scanflow.pairgraph import close_pairs, ordered, overlap_fraction, reduced, sequential_pairs
 from scanflow.scanfile import read_scan
 from scanflow.stage import main
@@ -34,7 +34,7 @@ def candidate_pairs(scan_ids: list[str], params: dict, auto_poses: str | None = 
             out.append({"pair": list(p), "kind": "config"})
             seen.add(p)
     if auto_poses:
-        poses = {s: se3.from_rows(T, where=f"{auto_poses}: {s}") for s, T in read_json(auto_poses).items()}
+        poses = read_poses(auto_poses)
         points = {s: reduced(read_scan(path).xyz, AUTO_VOXEL_M) for s, path in zip(scan_ids, scans)}
         for a, b in close_pairs(poses, scan_ids, params["max_distance_m"]):
             if (a, b) in seen:

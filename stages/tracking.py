@@ -25,7 +25,7 @@ import numpy as np
 from drivers import scan_stops, tracking_log
 from scanflow import se3
 from scanflow.errors import ScanflowError
-from scanflow.files import read_json, write_json
+from scanflow.files import read_json, write_json, write_poses
 from scanflow.markers import MatchParams, match_markers
 from scanflow.stage import json_arg, main
 from scanflow.tracking_calibration import (
@@ -231,7 +231,7 @@ def calibrate_tracking(
         report["residual_m"]["max"] * 1000, len(poses),
     )  # fmt: skip
     write_json(out_calibration, report)
-    write_json(out_poses, {s: se3.to_rows(T) for s, T in poses.items()})
+    write_poses(out_poses, poses)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -25,6 +25,7 @@ from drivers.sim.plan import capture_ids, day_date
 from drivers.sim.scanner import ScannerSpec, simulate_scan, write_e57
 from scanflow import se3
 from scanflow.files import atomic_path, write_json
+from scanflow.odometry import mount_transform, robot_pose  # the same robot and mount the odometry stage assumes
 
 log = logging.getLogger("scanflow.simulate")
 
@@ -57,15 +58,6 @@ def local_time(sim: dict, day_index: int, t_s: float) -> dt.datetime:
 def gps_seconds(moment: dt.datetime) -> float:
     """E57 times are GPS seconds; the site clock is taken as UTC."""
     return (moment - GPS_EPOCH).total_seconds() + GPS_LEAP_S
-
-
-def mount_transform(mount: dict) -> np.ndarray:
-    """T_robot_scan: the scanner origin ``height_m`` above the floor, tilted about the robot's y axis."""
-    return se3.from_axis_angle([0.0, 1.0, 0.0], np.radians(mount["tilt_deg"]), [0.0, 0.0, mount["height_m"]])
-
-
-def robot_pose(x: float, y: float, yaw: float, floor_z: float = 0.0) -> np.ndarray:
-    return se3.from_axis_angle([0.0, 0.0, 1.0], yaw, [x, y, floor_z])
 
 
 def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, workers: int = 1) -> dict:
