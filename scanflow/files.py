@@ -63,8 +63,15 @@ def read_poses(path: str | Path) -> dict:
     """A pose file (CONTRACT.md: scan id -> row-major 4x4 T_site_scan) as 4x4 arrays; a matrix that is not
     a rigid transform raises a ScanflowError naming the file and the scan."""
     from scanflow import se3
+    from scanflow.errors import ScanflowError
 
-    return {s: se3.from_rows(rows, where=f"{path}: {s}") for s, rows in read_json(path).items()}
+    out = {}
+    for scan, rows in read_json(path).items():
+        try:
+            out[scan] = se3.from_rows(rows, where="the pose")
+        except (ValueError, TypeError) as e:
+            raise ScanflowError(path, scan, str(e)) from None
+    return out
 
 
 def write_poses(path: str | Path, poses: dict) -> None:

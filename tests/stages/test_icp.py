@@ -142,3 +142,18 @@ def test_fallback_source_starts_pairs_the_initial_source_cannot(threedtk):
     assert out["pairs"][1]["status"] == "failed" and "no initial pose for scan002 in fbr" in out["pairs"][1]["reason"]
     assert out["unplaced"] == ["scan002"] and "scan002" not in json.loads((partial / "icp.json").read_text())
     assert "left out of the ICP poses" in proc.stderr
+
+
+def test_bad_initial_pose_is_named(threedtk, tmp_path):
+    """A pose file whose matrix is not rigid: one line naming the file and the scan, exit 2, no output."""
+    bad = json.loads((threedtk / "prior.json").read_text())
+    bad["scan001"][0][0] = 2.0
+    (tmp_path / "bad.json").write_text(json.dumps(bad))
+    (tmp_path / "params.json").write_text(json.dumps(site_icp_params()))
+    cmd = [sys.executable, str(SCRIPT), "--scans", *[str(threedtk / f"{s}.ply") for s in IDS], "--scan-ids", *IDS,
+           "--initial", str(tmp_path / "bad.json"), "--initial-source", "odometry", "--params", str(tmp_path / "params.json"),
+           "--out-poses", str(tmp_path / "icp.json"), "--out-pairs", str(tmp_path / "pairs.json")]  # fmt: skip
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 2 and f"{tmp_path / 'bad.json'}: scan001: the pose is not a rigid" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "icp.json").exists() and not (tmp_path / "pairs.json").exists()
