@@ -203,16 +203,7 @@ def test_snakemake_route_reads_the_undistort_stage_files(site, tmp_path):
         name = f"{site.scan_id}_u{k}.jpg"
         (folder / name).write_bytes(Path(path).read_bytes())
         entries.append({"file": name, "source": Path(path).name, "head_angle_rad": angle})
-    cam = Camera.from_dict(site.camera)
-    pinhole = {
-        "model": "PINHOLE",
-        "width": cam.width,
-        "height": cam.height,
-        "fx": cam.fx,
-        "fy": cam.fy,
-        "cx": cam.cx,
-        "cy": cam.cy,
-    }
+    pinhole = _pinhole(site)
     (tmp_path / "undistort.json").write_text(json.dumps({"camera": pinhole, "photos": entries}))
     (tmp_path / "ext.json").write_text(json.dumps({"T_scan_camera": site.T0}))
     smk = SimpleNamespace(
@@ -231,6 +222,12 @@ def test_snakemake_route_reads_the_undistort_stage_files(site, tmp_path):
     assert colour.camera_from_dict(pinhole).dist == [0.0] * 5
 
 
+def _pinhole(site) -> dict:
+    """The site camera's pinhole part, as the undistort stage writes it."""
+    cam = Camera.from_dict(site.camera)
+    return {"model": "PINHOLE", "width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy}
+
+
 @pytest.mark.parametrize(
     "change, field",
     [
@@ -243,16 +240,7 @@ def test_snakemake_route_reads_the_undistort_stage_files(site, tmp_path):
     ],
 )
 def test_bad_camera_names_the_field(site, tmp_path, change, field):
-    cam = Camera.from_dict(site.camera)
-    d = {
-        "model": "PINHOLE",
-        "width": cam.width,
-        "height": cam.height,
-        "fx": cam.fx,
-        "fy": cam.fy,
-        "cx": cam.cx,
-        "cy": cam.cy,
-    }
+    d = _pinhole(site)
     d.update(change)
     with pytest.raises(ScanflowError) as err:
         colour_scan(
