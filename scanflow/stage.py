@@ -2,13 +2,20 @@
 
 Both routes end in the same function call. A ScanflowError becomes one log line naming the file and
 field, the stage's outputs are removed (nothing half-written survives), and the exit code is 2.
+
+Every run pins its thread pools to the rule's ``threads`` (the same count every run, so the same
+arithmetic) and ends with one ``compute`` line giving the wall and CPU seconds of the work itself,
+imports and interpreter start excluded: bench/campaign.py sets it against Snakemake's benchmark
+files to measure what starting jobs costs.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -34,6 +41,7 @@ def main(
         log_file = smk.log[0] if len(smk.log) else None
         setup(name, log_file)  # before reading the job, so that even that failure is in the log
         kwargs = from_snakemake(smk)
+        threads = int(smk.threads)
     else:
         parser = build_parser()  # only here: under Snakemake the script's docstring is not first
         parser.add_argument("--log", help="also write the log to this file")
@@ -41,9 +49,13 @@ def main(
         log_file = kwargs.pop("log")
         if from_cli is not None:
             kwargs = from_cli(kwargs)
+        threads = int(kwargs.get("threads") or os.environ.get("OMP_NUM_THREADS") or os.cpu_count() or 1)
     log = setup(name, log_file)
+    pin_threads(threads)
+    wall, cpu = time.perf_counter(), time.process_time()
     try:
         func(**kwargs)
+        log.info(COMPUTE_LINE, time.perf_counter() - wall, time.process_time() - cpu, threads)
     except ScanflowError as e:
         log.error(e.one_line())
         for key in outputs:
@@ -53,6 +65,24 @@ def main(
                 else:
                     path.unlink(missing_ok=True)
         sys.exit(2)
+
+
+COMPUTE_LINE = "compute %.3f s wall, %.3f s CPU, %d threads"
+COMPUTE_PATTERN = r"compute (?P<wall>[0-9.]+) s wall, (?P<cpu>[0-9.]+) s CPU, (?P<threads>[0-9]+) threads"
+
+# The variables OpenMP, OpenBLAS, MKL and numexpr read when they start (Snakemake sets them too for
+# each job); libraries loaded later in the job start with the pinned count.
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def pin_threads(threads: int) -> None:
+    """Hold the job to ``threads``: the environment for libraries not started yet, and OpenCV's pool,
+    which reads no variable (cv2.setNumThreads; only when the stage has imported OpenCV)."""
+    threads = max(int(threads), 1)
+    os.environ.update({key: str(threads) for key in THREAD_VARIABLES})
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        cv2.setNumThreads(threads)
 
 
 def _paths(value) -> list:

@@ -7,6 +7,8 @@ if EXTRINSIC_GIVEN:
             extrinsic=f"{RESULTS}/camera/extrinsics/{{day}}.json",
         log:
             f"{LOGS}/cocalibrate/{{day}}.log",
+        benchmark:
+            f"{BENCH}/cocalibrate/{{day}}.tsv"
         conda:
             ENV
         threads: 1
@@ -52,6 +54,8 @@ else:
             extrinsic=f"{RESULTS}/camera/extrinsics-single.json",
         log:
             f"{LOGS}/cocalibrate/single.log",
+        benchmark:
+            f"{BENCH}/cocalibrate/single.tsv"
         conda:
             ENV
         threads: 1

@@ -8,6 +8,8 @@ if EVALUATE:
             topview=f"{RESULTS}/evaluate/topview.png",
         log:
             f"{LOGS}/evaluate.log",
+        benchmark:
+            f"{BENCH}/evaluate.tsv"
         conda:
             ENV
         threads: 1

@@ -9,6 +9,8 @@ if REGISTER:
             graph=f"{RESULTS}/registration/graph.json",
         log:
             f"{LOGS}/graph.log",
+        benchmark:
+            f"{BENCH}/graph.tsv"
         conda:
             ENV
         threads: 1

@@ -49,6 +49,8 @@ rule import_photos:
         summary=f"{RESULTS}/import/photos/{{position}}.json",
     log:
         f"{LOGS}/import/photos/{{position}}.log",
+    benchmark:
+        f"{BENCH}/import/photos/{{position}}.tsv"
     conda:
         ENV
     threads: 1
@@ -69,6 +71,8 @@ rule import_logs:
         logs=directory(f"{RESULTS}/import/logs/{{day}}"),
     log:
         f"{LOGS}/import/logs/{{day}}.log",
+    benchmark:
+        f"{BENCH}/import/logs/{{day}}.tsv"
     conda:
         ENV
     threads: 1

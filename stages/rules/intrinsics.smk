@@ -8,6 +8,8 @@ if INTRINSICS_FROM == "chessboard":
             plot=f"{RESULTS}/camera/intrinsics.png",
         log:
             f"{LOGS}/intrinsics.log",
+        benchmark:
+            f"{BENCH}/intrinsics.tsv"
         conda:
             ENV
         threads: 1
@@ -28,6 +30,8 @@ elif INTRINSICS_FROM == "given":
             camera=f"{RESULTS}/camera/given-camera.json",
         log:
             f"{LOGS}/intrinsics-convert.log",
+        benchmark:
+            f"{BENCH}/intrinsics-convert.tsv"
         conda:
             ENV
         threads: 1
@@ -44,6 +48,8 @@ elif INTRINSICS_FROM == "given":
             intrinsics=f"{RESULTS}/camera/intrinsics.json",
         log:
             f"{LOGS}/intrinsics.log",
+        benchmark:
+            f"{BENCH}/intrinsics.tsv"
         conda:
             ENV
         threads: 1

@@ -9,6 +9,8 @@ if HAS_ODOMETRY:
             report=f"{RESULTS}/registration/odometry.json",
         log:
             f"{LOGS}/odometry.log",
+        benchmark:
+            f"{BENCH}/odometry.tsv"
         conda:
             ENV
         threads: 1

@@ -7,6 +7,8 @@ if REGISTER:
             candidates=f"{RESULTS}/registration/candidates.json",
         log:
             f"{LOGS}/pairs.log",
+        benchmark:
+            f"{BENCH}/pairs.tsv"
         conda:
             ENV
         threads: 1

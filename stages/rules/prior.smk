@@ -5,6 +5,8 @@ rule prior:
         poses=f"{RESULTS}/poses/prior.json",
     log:
         f"{LOGS}/prior.log",
+    benchmark:
+        f"{BENCH}/prior.tsv"
     conda:
         ENV
     threads: 1

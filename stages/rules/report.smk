@@ -7,6 +7,8 @@ rule report:
         html=f"{RESULTS}/report/index.html",
     log:
         f"{LOGS}/report.log",
+    benchmark:
+        f"{BENCH}/report.tsv"
     conda:
         ENV
     threads: 1

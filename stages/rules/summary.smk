@@ -11,6 +11,8 @@ rule summary:
         metrics=f"{RESULTS}/report/metrics.json",
     log:
         f"{LOGS}/summary.log",
+    benchmark:
+        f"{BENCH}/summary.tsv"
     conda:
         ENV
     threads: 1

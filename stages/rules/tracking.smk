@@ -7,6 +7,8 @@ if HAS_TRACKING:
             markers=f"{RESULTS}/tracking/markers/{{scan}}.json",
         log:
             f"{LOGS}/markers/{{scan}}.log",
+        benchmark:
+            f"{BENCH}/markers/{{scan}}.tsv"
         conda:
             ENV
         threads: 1
@@ -26,6 +28,8 @@ if HAS_TRACKING:
             calibration=f"{RESULTS}/tracking/calibration.json",
         log:
             f"{LOGS}/tracking.log",
+        benchmark:
+            f"{BENCH}/tracking.tsv"
         conda:
             ENV
         threads: 1

@@ -8,6 +8,8 @@ rule undistort:
         summary=f"{RESULTS}/undistort/{{scan}}.json",
     log:
         f"{LOGS}/undistort/{{scan}}.log",
+    benchmark:
+        f"{BENCH}/undistort/{{scan}}.tsv"
     conda:
         ENV
     threads: 1
