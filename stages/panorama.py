@@ -14,9 +14,6 @@ binning) and seconds (with writing the files).
 import argparse
 import logging
 import math
-import os
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,7 +22,7 @@ import numpy as np
 
 from scanflow import projections as proj
 from scanflow.errors import ScanflowError
-from scanflow.files import write_json
+from scanflow.files import atomic_dir, write_json
 from scanflow.scanfile import read_scan
 from scanflow.stage import main
 
@@ -154,11 +151,8 @@ def make_panoramas(
         math.degrees(domain["step"]), domain["step_source"],
     )  # fmt: skip
 
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".part", dir=out_dir.parent))
     per = {}
-    try:
+    with atomic_dir(out_dir) as tmp:
         for name in projections:
             t0 = time.monotonic()
             try:
@@ -208,13 +202,6 @@ def make_panoramas(
                 name, p.width, p.height, p.tiles, "s" if p.tiles > 1 else "", 100 * n_filled / filled.size,
                 per[name]["points_per_pixel"], per[name]["seconds"],
             )  # fmt: skip
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(tmp, out_dir)
-        os.chmod(out_dir, 0o777 & ~_umask())
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     write_json(
         out_summary,
         {
@@ -249,12 +236,6 @@ def _json(data) -> str:
 def _write_png(path: Path, image: np.ndarray) -> None:
     if not cv2.imwrite(str(path), image):
         raise ScanflowError(path, None, "OpenCV could not write the PNG")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,9 +10,6 @@ written as JPEG quality 95. The summary gives the pinhole camera and, per photo,
 import argparse
 import logging
 import math
-import os
-import shutil
-import tempfile
 from numbers import Real
 from pathlib import Path
 
@@ -22,7 +19,7 @@ import numpy as np
 from drivers import photo
 from scanflow.camera import MODELS, Camera
 from scanflow.errors import ScanflowError
-from scanflow.files import read_json, write_json
+from scanflow.files import atomic_dir, read_json, write_json
 from scanflow.stage import main
 
 JPEG_QUALITY = 95
@@ -80,7 +77,7 @@ def undistort_photos(
     outside = (map_x < -0.5) | (map_x > size[0] - 0.5) | (map_y < -0.5) | (map_y > size[1] - 0.5)
 
     entries = []
-    with _atomic_dir(out_dir) as tmp_dir:
+    with atomic_dir(out_dir) as tmp_dir:
         for path, name, stem, angle in zip(photos, names, stems, angles):
             image = photo.read(path, require_exif=False)["image"]
             height, width = image.shape[:2]
@@ -190,36 +187,6 @@ def _pinhole(new_K: np.ndarray, size: tuple[int, int], intrinsics: str) -> dict:
         "params": [fx, fy, cx + 0.5, cy + 0.5],
         "pixel_convention": "params: COLMAP (top-left pixel centre at 0.5, 0.5); cx, cy: OpenCV (at 0, 0)",
     }
-
-
-class _atomic_dir:
-    """A temporary folder beside ``path`` that replaces ``path`` only when the block succeeds."""
-
-    def __init__(self, path):
-        self.path = Path(path)
-
-    def __enter__(self) -> Path:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", suffix=".part", dir=self.path.parent))
-        os.chmod(self.tmp, 0o777 & ~_umask())
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            if self.path.is_dir():
-                shutil.rmtree(self.path)
-            elif self.path.exists():
-                self.path.unlink()
-            os.replace(self.tmp, self.path)
-        else:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-        return False
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def build_parser() -> argparse.ArgumentParser:
