@@ -42,6 +42,8 @@ demo: setup
 
 run: setup
 	@test -f config/sites/$(SITE).yaml || { echo "scanflow: no site config config/sites/$(SITE).yaml"; exit 1; }
+	@# scanflow's safe loader first: Snakemake would run the Python of a `__use_yte__` template (docs/reliability.md)
+	$(BIN)/python -m scanflow.config config/sites/$(SITE).yaml
 	$(BIN)/snakemake --configfile config/sites/$(SITE).yaml $(ARGS)
 
 test: setup

@@ -6,6 +6,7 @@ Every problem is reported as one line: ``<config file>: <key path>: <what was ex
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import yaml
@@ -18,6 +19,10 @@ SIMULATION_SCHEMA = REPO / "config" / "schema" / "simulation.schema.yaml"
 DATA_PREFIX = "$SCANFLOW_DATA"
 ASCII_ONLY = ("columns", "delimiter", "skip_lines", "scale")
 MULTI_SCAN_DRIVERS = ("e57", "ptx")
+# The schema's id pattern over the whole string (jsonschema's "$" lets a trailing newline through).
+ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+# Snakemake puts a local image's path into the job's shell command unquoted: shell-safe characters only.
+IMAGE = re.compile(r"docker://[A-Za-z0-9._/:@+-]+|[A-Za-z0-9._/+-]+\.sif")
 MAX_VALUES = 200_000  # values in a site file once YAML aliases are expanded (the largest real site: ~1000)
 
 
@@ -95,6 +100,9 @@ def validate_site(config, path: str | Path) -> dict:
 def _check_container_image(config: dict, path: Path) -> None:
     """A local stage image must exist (a registry image is checked when apptainer pulls it)."""
     image = config["container_image"]
+    if not IMAGE.fullmatch(image):
+        raise ConfigError(path, "container_image", "expected docker://<image> or a .sif file named with letters, "
+                          f"digits and . _ / : @ + - only (it reaches a shell command); got {_short(image)}")
     if not image.startswith("docker://") and not (REPO / image).is_file():
         raise ConfigError(path, "container_image", f"image file {image} not found (build it: docs/containers.md)")
 
@@ -193,6 +201,7 @@ def _short(value) -> str:
 
 def _check_site_id(config: dict, path: Path) -> None:
     site_id = config["site"]["id"]
+    _check_id(site_id, path, "site.id")
     if path.name.endswith(".yaml") and path.stem != site_id:
         raise ConfigError(path, "site.id", f"must equal the file name {path.stem!r} (results/<site>/ is named by it); got {site_id!r}")
 
@@ -200,11 +209,13 @@ def _check_site_id(config: dict, path: Path) -> None:
 def _check_ids(config: dict, path: Path) -> None:
     seen_days, seen_scans = set(), {}
     for d, day in enumerate(config["days"]):
+        _check_id(day["id"], path, f"days[{d}].id")
         if day["id"] in seen_days:
             raise ConfigError(path, f"days[{d}].id", f"duplicate day id {day['id']!r}")
         seen_days.add(day["id"])
         for s, scan in enumerate(day["scans"]):
             where = f"days[{d}].scans[{s}].id"
+            _check_id(scan["id"], path, where)
             if scan["id"] in seen_scans:
                 raise ConfigError(path, where, f"duplicate scan id {scan['id']!r} (also at {seen_scans[scan['id']]})")
             seen_scans[scan["id"]] = where
@@ -216,12 +227,20 @@ def _check_ids(config: dict, path: Path) -> None:
                 )
 
 
+def _check_id(value: str, path: Path, where: str) -> None:
+    """Ids name files and folders: letters, digits, '_' and '-' only (the schema's pattern, whole string)."""
+    if not ID.fullmatch(value):
+        raise ConfigError(path, where, f"expected letters, digits, '_' and '-' (first a letter or digit); "
+                          f"got {_short(value)}")
+
+
 def _check_day_ids(config: dict, path: Path) -> None:
     """Calibration capture ids share the namespace of scan ids (both name per-scan files)."""
     scan_ids = {scan["id"] for day in config["days"] for scan in day["scans"]}
     seen = set()
     for d, day in enumerate(config["days"]):
         for c, capture in enumerate(day["calibration"]):
+            _check_id(capture["id"], path, f"days[{d}].calibration[{c}].id")
             if capture["id"] in scan_ids or capture["id"] in seen:
                 raise ConfigError(path, f"days[{d}].calibration[{c}].id", f"duplicate id {capture['id']!r} (scan and capture ids must differ)")
             seen.add(capture["id"])
@@ -246,22 +265,35 @@ def raw_file(config: dict, relative: str, *, path: Path, where: str, must_exist:
     root = raw_dir(config)
     if Path(relative).is_absolute() or ".." in Path(relative).parts:
         raise ConfigError(path, where, f"expected a path relative to raw_dir without '..'; got {relative!r}")
-    full = (root / relative).resolve()
-    if not full.is_relative_to(root):
-        raise ConfigError(path, where, f"{relative!r} resolves outside raw_dir ({root})")
-    if must_exist and not full.is_file():
-        raise ConfigError(path, where, f"raw file not found: {root / relative}")
+    if "\x00" in relative:
+        raise ConfigError(path, where, f"a file name cannot hold a NUL byte; got {relative!r}")
+    try:
+        full = (root / relative).resolve()
+        if not full.is_relative_to(root):
+            raise ConfigError(path, where, f"{relative!r} resolves outside raw_dir ({root})")
+        if must_exist and not full.is_file():
+            raise ConfigError(path, where, f"raw file not found: {root / relative}")
+    except (OSError, RuntimeError) as e:  # a name too long, a loop of symbolic links
+        why = getattr(e, "strerror", None) or e
+        raise ConfigError(path, where, f"cannot resolve {_short(relative)} below raw_dir: {why}") from None
     return full
 
 
 def _check_sources(config: dict, path: Path) -> None:
     simulated = is_simulated(config)
-    root = raw_dir(config)
+    if "\x00" in config["raw_dir"]:
+        raise ConfigError(path, "raw_dir", f"a folder name cannot hold a NUL byte; got {_short(config['raw_dir'])}")
+    try:
+        root = raw_dir(config)
+        found = root.is_dir()
+    except (OSError, RuntimeError) as e:  # a name too long, a loop of symbolic links
+        why = getattr(e, "strerror", None) or e
+        raise ConfigError(path, "raw_dir", f"cannot resolve {_short(config['raw_dir'])}: {why}") from None
     if simulated:
         want = f"results/{config['site']['id']}/raw"
         if config["raw_dir"].rstrip("/") != want:
             raise ConfigError(path, "raw_dir", f"a simulated site writes its raw files to {want}; got {config['raw_dir']!r}")
-    elif not root.is_dir():
+    elif not found:
         hint = f" (SCANFLOW_DATA is {data_root()})" if config["raw_dir"].startswith(DATA_PREFIX) else ""
         raise ConfigError(path, "raw_dir", f"raw folder not found: {root}{hint}")
 
@@ -269,6 +301,8 @@ def _check_sources(config: dict, path: Path) -> None:
         # A simulated site's files appear when its `simulate` rule runs; their names are still checked.
         raw_file(config, relative, path=path, where=where, must_exist=not simulated)
 
+    if "poses" in config.get("truth", {}):
+        check(config["truth"]["poses"]["file"], "truth.poses.file")
     camera = config["camera"]
     for k, photo in enumerate(camera.get("intrinsic_photos", {}).get("files", [])):
         check(photo, f"camera.intrinsic_photos.files[{k}]")
@@ -335,3 +369,28 @@ def prior_matrix(prior: dict):
 def scans(config: dict) -> list[dict]:
     """Every survey scan in acquisition order, each with its day id under ``day``."""
     return [dict(scan, day=day["id"]) for day in config["days"] for scan in day["scans"]]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m scanflow.config SITE.yaml...``: check site files with scanflow's loader (safe YAML,
+    schema, ids, paths) before Snakemake reads them. ``make run`` does this first: Snakemake renders a
+    config file holding ``__use_yte__: true`` as a YTE template, whose Python expressions would run
+    before the workflow's own check (docs/reliability.md, Safety)."""
+    import sys
+
+    paths = sys.argv[1:] if argv is None else argv
+    if not paths:
+        print("usage: python -m scanflow.config SITE.yaml...", file=sys.stderr)
+        return 2
+    failed = 0
+    for path in paths:
+        try:
+            load_site(path)
+        except ConfigError as e:
+            print(f"scanflow: {e.one_line()}", file=sys.stderr)
+            failed += 1
+    return 2 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -140,6 +140,14 @@ def _sort_tagmanifests(bag_dir: Path) -> None:
                             encoding="utf-8")
 
 
+def source_roots(results: str | Path, raw_root: str | Path, config_file: str | Path,
+                 code_files: list[str | Path]) -> list[str | Path]:
+    """What a site's deposit may read: its results folder, its raw folder, its config file and the
+    workflow's code files one by one. Not the checkout as a whole, so that a link in results/ to another
+    file of it (another site's results, a private file) is refused."""
+    return [results, raw_root, config_file, *code_files]
+
+
 def build_bag(bag_dir: str | Path, entries: list[tuple[str | Path, str]], generated: dict[str, Generated],
               bag_info: dict, *, allowed_roots: list[str | Path]) -> dict:
     """Build the BagIt bag ``bag_dir`` (sha256 and sha512 manifests) and return ``{"files", "bytes",

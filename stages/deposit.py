@@ -25,7 +25,7 @@ import numpy as np
 
 from scanflow import archive_metadata, provenance
 from scanflow import floorplan as fp
-from scanflow.deposit import build_bag, validate_bag
+from scanflow.deposit import build_bag, source_roots, validate_bag
 from scanflow.files import read_json, read_poses
 from scanflow.stage import main
 from scanflow.viewer import write_viewer
@@ -117,7 +117,8 @@ def deposit(raw: list[str], raw_names: list[str], raw_root: str, model: list[str
     entries += [(path, f"model/{Path(path).name}") for path in model]
     entries += [(matrices, "matrices"), (frames, "frames"), (config_file, f"config/{Path(config_file).name}")]
     entries += [(path, f"report/{Path(path).name}") for path in report]
-    entries += workflow_entries(Path(workflow_dir))
+    code = workflow_entries(Path(workflow_dir))
+    entries += code
     method = registration_method(config, metrics)
     scan_summaries = {s["scan_id"]: s for s in map(read_json, summaries)}
     ads = archive_metadata.ads_metadata(config, metrics, dict(export_summary, file=f"model/{site['id']}.laz",
@@ -173,7 +174,8 @@ def deposit(raw: list[str], raw_names: list[str], raw_root: str, model: list[str
     if last_day:
         bag_info["Date-Of-Last-Survey"] = last_day
     try:
-        counts = build_bag(out_bag, entries, generated, bag_info, allowed_roots=[results, raw_root, config_file, workflow_dir])
+        roots = source_roots(results, raw_root, config_file, [source for source, _ in code])
+        counts = build_bag(out_bag, entries, generated, bag_info, allowed_roots=roots)
     finally:
         shutil.rmtree(viewer_dir, ignore_errors=True)
     validate_bag(out_bag)

@@ -20,7 +20,7 @@ rule floorplan:
         mem_mb=3000,
     params:
         params=STAGES["floorplan"],
-        title=config["site"]["name"],
+        title=lambda w: config["site"]["name"],  # a lambda: Snakemake would format braces in the name
         initial_source=INITIAL_SOURCE if REGISTER else None,
         overrides=[o["pair"] for o in STAGES["fbr"].get("pairs") or []],
     script:

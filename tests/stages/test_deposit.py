@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from scanflow.archive_metadata import NOT_RECORDED, ads_metadata, render_text
-from scanflow.deposit import build_bag, check_dest, validate_bag
+from scanflow.deposit import build_bag, check_dest, source_roots, validate_bag
 from scanflow.errors import ScanflowError
 
 INFO = {"Source-Organization": "scanflow tests", "Bagging-Date": "2026-05-06"}
@@ -140,6 +140,32 @@ def test_symlink_out_of_the_site_is_refused(site, tmp_path):
     assert (bag / "manifest-sha256.txt").read_bytes() == before
     validate_bag(bag)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["deposit", "elsewhere", "results"]
+
+
+def test_a_link_from_results_into_the_checkout_is_refused_but_the_code_files_are_read(tmp_path):
+    checkout = tmp_path / "checkout"
+    results = checkout / "results" / "site"
+    (results / "export" / "matrices").mkdir(parents=True)
+    (results / "export" / "matrices" / "scan000.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    (checkout / "results" / "other" / "raw").mkdir(parents=True)
+    (checkout / "results" / "other" / "raw" / "private.e57").write_bytes(b"another site")
+    (checkout / "stages").mkdir()
+    (checkout / "stages" / "deposit.py").write_text("# code\n")
+    (checkout / "pyproject.toml").write_text("[project]\n")
+    (results / "raw").mkdir()
+    config = checkout / "config.yaml"
+    config.write_text("site: {id: site}\n")
+    code = [checkout / "stages" / "deposit.py"]
+    roots = source_roots(results, results / "raw", config, code)
+    entries = [(results / "export" / "matrices", "matrices"), (code[0], "workflow/stages/deposit.py")]
+    counts = build_bag(tmp_path / "bag", entries, {}, INFO, allowed_roots=roots)
+    assert sorted(counts["payload"]) == ["matrices/scan000.txt", "workflow/stages/deposit.py"]
+    for target in (checkout / "pyproject.toml", checkout / "results" / "other" / "raw" / "private.e57"):
+        link = results / "export" / "matrices" / "scan001.txt"
+        link.symlink_to(target)
+        with pytest.raises(ScanflowError, match="outside the folders the deposit may read"):
+            build_bag(tmp_path / "bag", entries, {}, INFO, allowed_roots=roots)
+        link.unlink()
 
 
 @pytest.mark.parametrize("dest", ["../x", "/etc/x", "a/../../b", "a/./b", "a//b", "", "a\nb", "a%0Ab", " a", "a\\b"])
