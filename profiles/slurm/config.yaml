@@ -111,3 +111,5 @@ set-resources:
   floorplan: {mem_mb: 3000, runtime: 30}
   report: {mem_mb: 1000, runtime: 20}
   deposit: {mem_mb: 3000, runtime: 60}
+# As in profiles/default: a killed run's cut-off jobs run again on the next run (after --unlock).
+rerun-incomplete: true
