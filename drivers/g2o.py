@@ -15,12 +15,18 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from scanflow import se3
 from scanflow.errors import DriverError
 from scanflow.files import atomic_path
 from scanflow.posegraph import PoseGraph
+
+
+def _rotation():
+    """SciPy's Rotation, imported on first use: scipy.spatial costs 0.4-0.9 s per job that never needs it."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 VERTEX, EDGE, FIX = "VERTEX_SE3:QUAT", "EDGE_SE3:QUAT", "FIX"
 QUATERNION_TOL = 1e-3  # files print 6-9 digits: a larger error is a mangled line, not rounding
@@ -125,11 +131,11 @@ def _pose(path: Path, where: str, values: np.ndarray) -> np.ndarray:
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > QUATERNION_TOL:
         raise DriverError(path, where, f"quaternion (qx qy qz qw) = {q.tolist()} is not unit (norm {norm:.6g})")
-    return se3.make(Rotation.from_quat(q / norm).as_matrix(), t)  # scipy's order (x, y, z, w) is g2o's
+    return se3.make(_rotation().from_quat(q / norm).as_matrix(), t)  # scipy's order (x, y, z, w) is g2o's
 
 
 def _pose_values(T: np.ndarray) -> np.ndarray:
-    q = Rotation.from_matrix(T[:3, :3]).as_quat()
+    q = _rotation().from_matrix(T[:3, :3]).as_quat()
     return np.concatenate([T[:3, 3], q if q[3] >= 0 else -q])
 
 

@@ -12,10 +12,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from scanflow import se3
 from scanflow.errors import DriverError
+
+
+def _rotation():
+    """SciPy's Rotation, imported on first use: scipy.spatial costs 0.4-0.9 s per job that never needs it."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 QUATERNION_TOL = 1e-3  # the bunny's quaternions are unit to 1e-6; a larger error means a mangled line
 
@@ -47,7 +53,7 @@ def read_conf(path: str | Path) -> dict[str, np.ndarray]:
         stem = Path(tokens[1]).stem  # "bun045.ply" -> "bun045"; also "bun270" without its extension
         if stem in poses:
             raise DriverError(path, where, f"scan {stem!r} is listed twice")
-        R = Rotation.from_quat(q).as_matrix()  # scipy's order is (x, y, z, w), as in the file
+        R = _rotation().from_quat(q).as_matrix()  # scipy's order is (x, y, z, w), as in the file
         poses[stem] = se3.make(R.T, t)
     if not poses:
         raise DriverError(path, None, "no 'bmesh' lines: the file holds no scan poses")

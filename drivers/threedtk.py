@@ -15,12 +15,18 @@ import re
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drivers.text_table import _read_text, load_table
 from scanflow import se3
 from scanflow.errors import DriverError
 from scanflow.scan import Scan
+
+
+def _rotation():
+    """SciPy's Rotation, imported on first use: scipy.spatial costs 0.4-0.9 s per job that never needs it."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 A = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 CM = 0.01
@@ -112,14 +118,14 @@ def read_pose(path: Path) -> np.ndarray:
         if len(numbers) != 3 or not np.all(np.isfinite(numbers)):
             raise DriverError(path, f"line {i}", f"expected 3 finite numbers ({what}), found {len(numbers)}")
         values.append(numbers)
-    R = Rotation.from_euler("XYZ", values[1], degrees=True).as_matrix()  # intrinsic X-Y-Z = Rx Ry Rz
+    R = _rotation().from_euler("XYZ", values[1], degrees=True).as_matrix()  # intrinsic X-Y-Z = Rx Ry Rz
     return pose_from_3dtk(se3.make(R, values[0]))
 
 
 def write_pose(path: Path, T: np.ndarray) -> None:
     """``T_site_scan`` to a 3DTK ``.pose`` file."""
     T_lh = pose_to_3dtk(T)
-    angles = Rotation.from_matrix(T_lh[:3, :3]).as_euler("XYZ", degrees=True)
+    angles = _rotation().from_matrix(T_lh[:3, :3]).as_euler("XYZ", degrees=True)
     t = T_lh[:3, 3]
     Path(path).write_text(f"{t[0]:.6f} {t[1]:.6f} {t[2]:.6f}\n{angles[0]:.6f} {angles[1]:.6f} {angles[2]:.6f}\n")
 

@@ -11,10 +11,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drivers import csv_log
 from scanflow.errors import DriverError
+
+
+def _rotation():
+    """SciPy's Rotation, imported on first use: scipy.spatial costs 0.4-0.9 s per job that never needs it."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 TAG = "scanflow-tracking v1"
 FORMATS = {
@@ -46,7 +52,7 @@ def read(path: str | Path) -> dict:
             path, f"line {k + 3}", f"fields qw,qx,qy,qz: not a unit quaternion (norm {np.linalg.norm(q[k]):.9f})"
         )
     T = np.tile(np.eye(4), (len(q), 1, 1))
-    T[:, :3, :3] = Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # scipy wants x, y, z, w
+    T[:, :3, :3] = _rotation().from_quat(q[:, [1, 2, 3, 0]]).as_matrix()  # scipy wants x, y, z, w
     T[:, :3, 3] = np.stack([values["x_m"], values["y_m"], values["z_m"]], axis=1)
     values["T_track_sensor"] = T
     return values

@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+
+def _rotation():
+    """SciPy's Rotation, imported on first use: scipy.spatial costs 0.4-0.9 s per job that never needs it."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 RIGID_TOL = 1e-6
 
@@ -42,18 +48,18 @@ def is_rigid(T: np.ndarray, tol: float = RIGID_TOL) -> bool:
 
 def rotation_angle(R: np.ndarray) -> float:
     """Angle of a rotation matrix in radians, robust near 0 and pi."""
-    return float(Rotation.from_matrix(R).magnitude())
+    return float(_rotation().from_matrix(R).magnitude())
 
 
 def from_quaternion_wxyz(q, t=(0.0, 0.0, 0.0)) -> np.ndarray:
     """Pose from a unit quaternion (w, x, y, z), the order E57 uses, and a translation."""
     w, x, y, z = (float(v) for v in q)
-    return make(Rotation.from_quat([x, y, z, w]).as_matrix(), t)
+    return make(_rotation().from_quat([x, y, z, w]).as_matrix(), t)
 
 
 def to_quaternion_wxyz(T: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) of the rotation of T, with w >= 0."""
-    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    x, y, z, w = _rotation().from_matrix(T[:3, :3]).as_quat()
     q = np.array([w, x, y, z])
     return q if w >= 0 else -q
 
@@ -62,7 +68,7 @@ def from_axis_angle(axis, angle_rad: float, t=(0.0, 0.0, 0.0)) -> np.ndarray:
     """Pose rotating by ``angle_rad`` about ``axis`` (right hand rule), then translating by t."""
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis)
-    return make(Rotation.from_rotvec(axis * angle_rad).as_matrix(), t)
+    return make(_rotation().from_rotvec(axis * angle_rad).as_matrix(), t)
 
 
 def relative_to(T_ref: np.ndarray, T: np.ndarray) -> np.ndarray:
@@ -118,13 +124,13 @@ def skew(v: np.ndarray) -> np.ndarray:
 def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rotation matrices of rotation vectors (axis times angle, rad): (3,) -> (3, 3), (N, 3) -> (N, 3, 3)."""
     phi = np.asarray(phi, dtype=float)
-    return Rotation.from_rotvec(phi.reshape(-1, 3)).as_matrix().reshape(phi.shape[:-1] + (3, 3))
+    return _rotation().from_rotvec(phi.reshape(-1, 3)).as_matrix().reshape(phi.shape[:-1] + (3, 3))
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vectors (angle in [0, pi]) of rotation matrices: (3, 3) -> (3,), (N, 3, 3) -> (N, 3)."""
     R = np.asarray(R, dtype=float)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
+    return _rotation().from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
 
 
 def so3_right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
