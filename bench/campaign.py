@@ -2,11 +2,15 @@
 
     python bench/campaign.py [--site garden-house] [--workdir DIR] [--keep] [--cores 2]
     python bench/campaign.py --site tiny --step-deg 0.07     # scans of ~10 million points
+    python bench/campaign.py --raw-from /tmp/earlier-run      # reuse a run's generated raw data
 
 Runs the site's workflow in a scratch directory (``--workdir``, default a temporary one) in two steps,
 timed apart: first the raw data (``--until simulate``: data generation, not part of the campaign's
 time), then everything else. ``--step-deg`` rewrites the simulated scanner's step (and the calibration
-captures') into a copy of the site config, to measure the stages on large scans.
+captures') into a copy of the site config, to measure the stages on large scans. ``--raw-from DIR``
+copies the raw data, truth and the simulate job's benchmark and log of an earlier ``--workdir DIR`` run
+of the same site (the generator is deterministic), so a second measurement skips the generation; its
+time is then the earlier run's.
 
 From Snakemake's benchmark files (results/<site>/benchmarks/, one per job) it takes each job's wall time,
 CPU time and peak resident set; from each job's log the ``compute`` line scanflow.stage writes around
@@ -77,6 +81,18 @@ def snakemake(workdir: Path, config: Path, cores: int, *extra: str) -> tuple[flo
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
+def reuse_raw(source: Path, results: Path) -> None:
+    """Copy what the simulate job wrote (raw/, truth/, its benchmark and log) from an earlier run."""
+    for rel in ("raw", "truth", "benchmarks/simulate.tsv", "logs/simulate.log"):
+        if not (source / rel).exists():
+            raise SystemExit(f"--raw-from: {source / rel} not found (a --workdir of an earlier run of this site?)")
+        (results / rel).parent.mkdir(parents=True, exist_ok=True)
+        if (source / rel).is_dir():
+            shutil.copytree(source / rel, results / rel, dirs_exist_ok=True)
+        else:
+            shutil.copy2(source / rel, results / rel)
+
+
 def stage_of(rel: Path) -> str:
     """The stage a benchmark or log file belongs to: its folder below benchmarks/ (or its name)."""
     return "/".join(rel.parts[:-1]) or rel.stem
@@ -134,6 +150,7 @@ def main() -> int:
     ap.add_argument("--keep", action="store_true", help="keep the temporary folder")
     ap.add_argument("--cores", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the measurements here")
+    ap.add_argument("--raw-from", type=Path, help="an earlier --workdir of the same site: reuse its raw data")
     args = ap.parse_args()
 
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="scanflow-campaign-"))
@@ -141,7 +158,12 @@ def main() -> int:
     config, site_id = site_config(args.site, args.step_deg, workdir)
     print(f"scanflow campaign benchmark: {site_id} in {workdir} on {args.cores} cores", flush=True)
     try:
+        if args.raw_from:
+            reuse_raw(args.raw_from / "results" / site_id, workdir / "results" / site_id)
         sim_wall, sim_cpu = snakemake(workdir, config, args.cores, "--until", "simulate")
+        if args.raw_from:
+            sim_wall = next(j["wall_s"] for j in jobs(workdir / "results" / site_id) if j["stage"] == "simulate")
+            sim_cpu = next(j["cpu_s"] for j in jobs(workdir / "results" / site_id) if j["stage"] == "simulate")
         print(f"data generation: {sim_wall:.1f} s wall, {sim_cpu:.1f} s CPU", flush=True)
         wall, cpu = snakemake(workdir, config, args.cores)
         results = workdir / "results" / site_id
