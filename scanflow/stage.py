@@ -76,10 +76,15 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"
 
 
 def pin_threads(threads: int) -> None:
-    """Hold the job to ``threads``: the environment for libraries not started yet, and OpenCV's pool,
-    which reads no variable (cv2.setNumThreads; only when the stage has imported OpenCV)."""
+    """Hold the job to ``threads``: the environment for libraries not started yet, the BLAS and OpenMP
+    pools already loaded (numpy's OpenBLAS reads its variable only when it loads: threadpoolctl sets them
+    at run time), and OpenCV's pool, which reads no variable (cv2.setNumThreads; only when the stage has
+    imported OpenCV)."""
+    from threadpoolctl import threadpool_limits
+
     threads = max(int(threads), 1)
     os.environ.update({key: str(threads) for key in THREAD_VARIABLES})
+    threadpool_limits(threads)
     cv2 = sys.modules.get("cv2")
     if cv2 is not None:
         cv2.setNumThreads(threads)

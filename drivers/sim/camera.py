@@ -109,8 +109,13 @@ def render(
             block[sel] = rgb * (ambient + (1.0 - ambient) * cos.astype(np.float32))[:, None]
     image = out.reshape(camera.height, camera.width, 3)
     if rng is not None and noise_sigma > 0:
-        image += rng.standard_normal(image.shape, dtype=np.float32) * np.float32(noise_sigma)
-    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+        noise = rng.standard_normal(image.shape, dtype=np.float32)
+        noise *= np.float32(noise_sigma)
+        image += noise
+        del noise
+    np.rint(image, out=image)
+    np.clip(image, 0, 255, out=image)
+    return image.astype(np.uint8)
 
 
 def visible_from(

@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 import numbers
 import zlib
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -224,6 +223,41 @@ def _rand2(ix, iy, salt):
     return _unit(_hash(ix, iy, salt))
 
 
+# Lattice tables. A photo's 1.7 M points fall on far fewer lattice cells (a fresco panel, a stone course, a
+# noise cell): an elementwise function of integer coordinates is then evaluated once per cell of the box the
+# coordinates span and gathered, which gives the same bits as evaluating it at every point.
+LATTICE_SHARE = 0.25  # tabulate when the box has at most this many cells per point
+LATTICE_MIN_POINTS = 4096  # below this, evaluating directly is as fast
+
+
+def _lattice(a, b, extra: int = 0):
+    """Where the integer pairs (a, b) lie in the dense box of their values (grown by ``extra`` cells on the
+    high side of each axis): (flat index, the box's a values, its b values), both int64 ranges; None when
+    the box is not small compared to the number of points (then evaluate directly). ``b`` may be a scalar."""
+    a = np.asarray(a)
+    n = a.size
+    if n < LATTICE_MIN_POINTS:
+        return None
+    a0, a1 = int(a.min()), int(a.max()) + extra
+    b0, b1 = (int(b), int(b)) if np.ndim(b) == 0 else (int(b.min()), int(b.max()) + extra)
+    na, nb = a1 - a0 + 1, b1 - b0 + 1
+    if na * nb > LATTICE_SHARE * n:
+        return None
+    index = a - a0 if nb == 1 else (a - a0) * nb + (b - b0)
+    return index, np.arange(a0, a1 + 1, dtype=np.int64), np.arange(b0, b1 + 1, dtype=np.int64)
+
+
+def _on_lattice(f, a, b):
+    """``f(a, b)`` for an elementwise function ``f`` of integer arrays (b may be a scalar), through a table
+    over the box of their values when that is cheaper."""
+    lat = _lattice(a, b)
+    if lat is None:
+        return f(a, b)
+    index, ra, rb = lat
+    ga, gb = np.meshgrid(ra, rb, indexing="ij")
+    return f(ga.ravel(), gb.ravel()).take(index)
+
+
 def _vnoise(x, y, scale: float, salt: int) -> np.ndarray:
     """2D value noise in [0, 1] with lattice spacing ``scale`` metres, rotated and shifted per salt so
     that octaves do not share lattice lines (which would show up as axis-aligned structure)."""
@@ -238,6 +272,23 @@ def _vnoise(x, y, scale: float, salt: int) -> np.ndarray:
     iy = fy.astype(np.int64)
     fx = (gx - fx).astype(np.float32)
     fy = (gy - fy).astype(np.float32)
+    v00, v10, v01, v11 = _lattice_corners(ix, iy, salt)
+    sx = fx * fx * (3 - 2 * fx)
+    sy = fy * fy * (3 - 2 * fy)
+    a0 = v00 + sx * (v10 - v00)
+    a1 = v01 + sx * (v11 - v01)
+    return a0 + sy * (a1 - a0)
+
+
+def _lattice_corners(ix, iy, salt: int):
+    """The values at the corners (ix, iy), (ix+1, iy), (ix, iy+1), (ix+1, iy+1) of each point's noise cell."""
+    lat = _lattice(ix, iy, extra=1)
+    if lat is not None:  # once per lattice node of the box the cells span, then gathered
+        index, cols, rows = lat
+        ny = len(rows)
+        table = _corner(_mix((cols.astype(np.uint32) * _P1) ^ _U(salt))[:, None], (rows.astype(np.uint32) * _P2)[None, :])
+        table = table.ravel()
+        return table.take(index), table.take(index + ny), table.take(index + 1), table.take(index + (ny + 1))
     # the column part of the hash once per corner column, then mixed with the row
     base = ix.astype(np.uint32) * _P1
     hx0 = _mix(base ^ _U(salt))
@@ -245,15 +296,7 @@ def _vnoise(x, y, scale: float, salt: int) -> np.ndarray:
     ry0 = iy.astype(np.uint32) * _P2
     ry1 = ry0 + _P2
     # the column hashes are fully mixed; one multiply-xorshift suffices to fold in the row
-    v00 = _corner(hx0, ry0)
-    v10 = _corner(hx1, ry0)
-    v01 = _corner(hx0, ry1)
-    v11 = _corner(hx1, ry1)
-    sx = fx * fx * (3 - 2 * fx)
-    sy = fy * fy * (3 - 2 * fy)
-    a0 = v00 + sx * (v10 - v00)
-    a1 = v01 + sx * (v11 - v01)
-    return a0 + sy * (a1 - a0)
+    return _corner(hx0, ry0), _corner(hx1, ry0), _corner(hx0, ry1), _corner(hx1, ry1)
 
 
 def _fbm(x, y, scales, weights, salt: int, contrast: float = 1.0) -> np.ndarray:
@@ -403,16 +446,28 @@ class _Mesh:
 
 
 # ---------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
 class Hits:
     """Result of Scene.cast, float64: ``t`` range along the (unit) direction, inf where no hit;
     ``prim`` triangle index, -1 where no hit; ``normal`` unit, facing the ray origin (0 on a miss);
-    ``point`` the hit point (nan on a miss)."""
+    ``point`` the hit point (nan on a miss), computed on first use from the rays given to ``cast``
+    (renderers need t, prim and normal only: 3 x 8 bytes a ray less to write)."""
 
-    t: np.ndarray
-    prim: np.ndarray
-    normal: np.ndarray
-    point: np.ndarray
+    __slots__ = ("t", "prim", "normal", "_point", "_rays")
+
+    def __init__(self, t, prim, normal, point=None, rays=None):
+        self.t, self.prim, self.normal = t, prim, normal
+        self._point, self._rays = point, rays
+
+    @property
+    def point(self) -> np.ndarray:
+        if self._point is None:
+            o, d = self._rays
+            miss = self.prim < 0
+            point = d * np.where(miss, 0.0, self.t)[:, None]
+            point += o
+            point[miss] = np.nan
+            self._point, self._rays = point, None
+        return self._point
 
     @property
     def hit(self) -> np.ndarray:
@@ -520,33 +575,10 @@ class Scene:
             # grazing rays (and any disagreement with Embree) keep Embree's float32 range
             ok = (np.abs(den) > 1e-7) & (np.abs(tr - t) < 1e-3 + 1e-4 * t)
         np.copyto(t, tr, where=ok)
-        normal *= np.where(den > 0, -1.0, 1.0)[:, None]
+        np.negative(normal, out=normal, where=(den > 0)[:, None])  # face the origin (exact, as * -1)
         t[miss] = np.inf
         normal[miss] = 0.0
-        point = d * np.where(miss, 0.0, t)[:, None]
-        point += o
-        point[miss] = np.nan
-        return Hits(t, prim, normal, point)
-        rays = np.empty((n, 6), np.float32)
-        rays[:, :3] = o
-        rays[:, 3:] = d
-        ans = self._raycaster().cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=0)
-        t32 = ans["t_hit"].numpy()
-        idx = np.flatnonzero(np.isfinite(t32))
-        pid = ans["primitive_ids"].numpy()[idx].astype(np.int64)
-        oi, di = o[idx], d[idx]
-        nrm = self.normals[pid]
-        den = np.einsum("ij,ij->i", nrm, di)
-        te = t32[idx].astype(np.float64)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            tr = (self._plane[pid] - np.einsum("ij,ij->i", nrm, oi)) / den
-        ok = (np.abs(den) > 1e-7) & (np.abs(tr - te) < 1e-3 + 1e-4 * te)  # grazing rays keep Embree's t
-        ti = np.where(ok, tr, te)
-        t[idx] = ti
-        prim[idx] = pid
-        normal[idx] = nrm * np.where(den > 0, -1.0, 1.0)[:, None]
-        point[idx] = oi + ti[:, None] * di
-        return Hits(t, prim, normal, point)
+        return Hits(t, prim, normal, rays=(o, d))
 
     # -- materials ----------------------------------------------------------------------------------
     def surface(self, points, prim):
@@ -1509,38 +1541,65 @@ _FRESCO_RGB = np.array(
 FRESCO_PANEL_M = 2.2
 
 
-def _mat_fresco(sc, p, n, own):
-    salt = _salt(sc.seed, "fresco")
-    u, z, ax = _uv(p, n)
-    z = z - sc._own_floor[own]
-    H = sc._own_height[own]
-    # one key per wall face: owner room, axis and side, so that opposite walls differ
-    side = np.take_along_axis(n, ax[:, None], 1)[:, 0] > 0
-    key = (own.astype(np.int64) + 1) * 8 + ax * 2 + side
-    off = _rand2(key, 1, salt) * FRESCO_PANEL_M
-    gu = (u + off) / FRESCO_PANEL_M
-    k = np.floor(gu).astype(np.int64)
-    lu = (gu - k) * FRESCO_PANEL_M
+def _fresco_panels(sc, k, key, salt):
+    """What is constant on one panel (``k`` along the wall face ``key``): an elementwise function of (k, key)."""
+    pan = {}
     hk = _hash(k, key, salt ^ 0x1234)
-    rgb = _FRESCO_RGB[(hk & _U(3)).astype(np.int64)].copy()
-    ztop = np.maximum(H - 0.5, 1.6)
+    pan["base"] = _FRESCO_RGB[(hk & _U(3)).astype(np.int64)]
+    pan["border"] = np.where((hk >> _U(8)) & _U(1), 5, 4)
+    ztop = np.maximum(sc._own_height[key // 8 - 1] - 0.5, 1.6)  # key // 8 - 1: the owner
+    pan["ztop"] = ztop
     # figures: two ellipses (filled or rings) per panel
     for j in range(2):
         h1 = _hash(k * 2 + j, key, salt ^ (0x9E37 + j))
         h2 = _mix(h1 ^ _U(0x5BD1E995))
         h3 = _mix(h2 ^ _U(0x27D4EB2F))
-        lc = 0.4 + _unit(h1) * (FRESCO_PANEL_M - 0.8)
-        zc = 1.2 + _unit(h2) * np.maximum(ztop - 1.5, 0.1)
-        a = 0.08 + 0.3 * _unit(h3)
-        b = 0.08 + 0.3 * _unit(_mix(h3 ^ _U(0x165667B1)))
-        e = ((lu - lc) / a) ** 2 + ((z - zc) / b) ** 2
-        ring = (h3 & _U(1)).astype(bool)
-        inside = np.where(ring, (e < 1) & (e > 0.55), e < 1)
-        rgb[inside] = _FRESCO_RGB[((h3 >> _U(4)) % _U(6)).astype(np.int64)[inside]]
+        pan[f"lc{j}"] = 0.4 + _unit(h1) * (FRESCO_PANEL_M - 0.8)
+        pan[f"zc{j}"] = 1.2 + _unit(h2) * np.maximum(ztop - 1.5, 0.1)
+        pan[f"a{j}"] = 0.08 + 0.3 * _unit(h3)
+        pan[f"b{j}"] = 0.08 + 0.3 * _unit(_mix(h3 ^ _U(0x165667B1)))
+        pan[f"ring{j}"] = (h3 & _U(1)).astype(bool)
+        pan[f"paint{j}"] = ((h3 >> _U(4)) % _U(6)).astype(np.int64)
+    return pan
+
+
+def _mat_fresco(sc, p, n, own):
+    salt = _salt(sc.seed, "fresco")
+    u, z, ax = _uv(p, n)
+    z = z - sc._own_floor[own]
+    # one key per wall face: owner room, axis and side, so that opposite walls differ
+    side = np.take_along_axis(n, ax[:, None], 1)[:, 0] > 0
+    key = (own.astype(np.int64) + 1) * 8 + ax * 2 + side
+    off = _on_lattice(lambda kk, one: _rand2(kk, one, salt), key, 1) * FRESCO_PANEL_M
+    gu = (u + off) / FRESCO_PANEL_M
+    k = np.floor(gu).astype(np.int64)
+    lu = (gu - k) * FRESCO_PANEL_M
+    # the panels' values once per panel of the box (k, key) spans, gathered (same bits as per point)
+    lat = _lattice(k, key)
+    if lat is None:
+        pan, index = _fresco_panels(sc, k, key, salt), None
+    else:
+        index, ks, keys = lat
+        gk, gkey = np.meshgrid(ks, keys, indexing="ij")
+        pan = _fresco_panels(sc, gk.ravel(), gkey.ravel(), salt)
+
+    def at(name, sel=None):
+        """A panel value at every point, or at the points ``sel`` (a boolean mask)."""
+        v = pan[name]
+        if index is None:
+            return v if sel is None else v[sel]
+        return v.take(index if sel is None else index[sel], axis=0)
+
+    rgb = at("base")
+    ztop = at("ztop")
+    for j in range(2):
+        e = ((lu - at(f"lc{j}")) / at(f"a{j}")) ** 2 + ((z - at(f"zc{j}")) / at(f"b{j}")) ** 2
+        inside = np.where(at(f"ring{j}"), (e < 1) & (e > 0.55), e < 1)
+        rgb[inside] = _FRESCO_RGB[at(f"paint{j}", inside)]
     # frame inside each panel, and a dark rule between panels
     inset = np.minimum(np.minimum(lu, FRESCO_PANEL_M - lu), np.minimum(z - 0.9, ztop - z))
     border = (inset > 0.06) & (inset < 0.095)
-    rgb[border] = _FRESCO_RGB[np.where((hk >> _U(8)) & _U(1), 5, 4)[border]]
+    rgb[border] = _FRESCO_RGB[at("border", border)]
     rgb[inset <= 0.03] = _FRESCO_RGB[4]
     # one 5-50 cm mottle field (weathered lime) serves the dado's marbling and the reflectance
     mottle = _fbm(u, z, (0.05, 0.15, 0.5), (0.4, 0.35, 0.25), salt ^ 0x2222, contrast=2.0)
@@ -1548,14 +1607,15 @@ def _mat_fresco(sc, p, n, own):
     vein = mottle
     dado = z < 0.9
     rgb[dado] = np.float32([110, 34, 30])[None] * (0.5 + vein[dado])[:, None]
-    frieze = z > ztop
-    cell = np.floor(u / 0.4).astype(np.int64)
-    hr = _hash(cell, key, salt ^ 0x7777)
+    frieze = np.flatnonzero(z > ztop)  # (the rosettes evaluated there only)
+    uf = u[frieze]
+    cell = np.floor(uf / 0.4).astype(np.int64)
+    hr = _hash(cell, key[frieze], salt ^ 0x7777)
     rc = (cell + 0.5) * 0.4 + (_unit(hr) - 0.5) * 0.2
-    rz = ztop + 0.25
-    ros = np.hypot(u - rc, z - rz) < 0.05 + 0.1 * _unit(_mix(hr ^ _U(99)))
+    rz = ztop[frieze] + 0.25
+    ros = np.hypot(uf - rc, z[frieze] - rz) < 0.05 + 0.1 * _unit(_mix(hr ^ _U(99)))
     rgb[frieze] = _FRESCO_RGB[1]
-    rgb[frieze & ros] = _FRESCO_RGB[((hr >> _U(3)) % _U(5)).astype(np.int64)[frieze & ros]]
+    rgb[frieze[ros]] = _FRESCO_RGB[((hr[ros] >> _U(3)) % _U(5)).astype(np.int64)]
     # reflectance 0.3-0.7 from the paint's lightness and the mottle
     lum = (rgb @ np.float32([0.3, 0.59, 0.11])) / np.float32(255)
     refl = np.float32(0.3) + np.float32(0.4) * np.clip(0.55 * lum + 0.45 * mottle + 0.1, 0, 1)

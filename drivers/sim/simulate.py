@@ -22,7 +22,7 @@ from drivers.csv_log import write_log
 from drivers.sim import camera as cam
 from drivers.sim import robot, tracking
 from drivers.sim.plan import capture_ids, day_date
-from drivers.sim.scanner import ScannerSpec, simulate_scan, write_e57
+from drivers.sim.scanner import ScannerSpec, ray_grid, simulate_scan, write_e57
 from scanflow import se3
 from scanflow.files import atomic_path, write_json
 from scanflow.odometry import mount_transform, robot_pose  # the same robot and mount the odometry stage assumes
@@ -62,6 +62,25 @@ def gps_seconds(moment: dt.datetime) -> float:
 
 def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, workers: int = 1) -> dict:
     """Write the campaign described by the (validated) ``simulation`` block; return a short summary."""
+    with single_threaded_blas():  # inherited by the forked workers
+        return _simulate_campaign(sim, raw_dir, truth_dir, workers)
+
+
+def single_threaded_blas():
+    """Hold the BLAS libraries numpy and scipy loaded to one thread (threadpoolctl), restored on exit.
+
+    The simulator's BLAS calls are (N, 3) @ (3, 3) products: a second BLAS thread only adds its start-up
+    and busy-waiting, which on 2 shared cores (Embree's threads, a second worker) made them 10-30 times
+    slower (0.2-0.3 s instead of 10 ms for a scan's points). One thread computes the same bytes: the split
+    between threads is over rows, never inside a dot product. OPENBLAS_NUM_THREADS has no effect once
+    numpy is imported, hence the library's runtime call.
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(1, user_api="blas")
+
+
+def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
     from drivers.sim.scene import build_scene
 
     started = time.monotonic()
@@ -261,7 +280,13 @@ def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) ->
     """Scans, photos and calibration captures, independent of each other: run in ``workers`` processes."""
     global _SCENE
     _SCENE = scene
-    jobs = [(t, spec, camera, sim, raw, truth) for t in tasks]
+    # The longest first, so that the two workers finish together (each task writes only its own files
+    # from its own random stream: the order changes nothing in them).
+    scan_rays = int(np.prod(ray_grid(spec)[3]))
+    order = sorted(range(len(tasks)), key=lambda i: -_task_rays(tasks[i], scan_rays, camera, sim))
+    jobs = [(tasks[i], spec, camera, sim, raw, truth) for i in order]
+    camera.pixel_rays()  # cached: computed once here, inherited by the forked workers
+    scene.cast(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))  # and the ray-casting structure
     if workers > 1:
         with multiprocessing.get_context("fork").Pool(workers) as pool:
             for done, name in enumerate(pool.imap(_run_task, jobs), 1):
@@ -270,6 +295,18 @@ def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) ->
         for done, job in enumerate(jobs, 1):
             log.info("%s written (%d/%d, %.0f s)", _run_task(job), done, len(jobs), time.monotonic() - started)
     _SCENE = None
+
+
+def _task_rays(task, scan_rays: int, camera, sim) -> int:
+    """Rays a task casts (photos, scan, visibility of the scan's points from each photo): its cost."""
+    pixels = camera.width * camera.height
+    if task[0] == "intrinsic":
+        return pixels
+    n_photos = len(task[4])
+    if task[0] == "capture":
+        side = sim["calibration"]["window_deg"] / sim["calibration"]["step_deg"] + 1
+        return int(side * side) + n_photos * pixels
+    return scan_rays * (1 + n_photos) + n_photos * pixels
 
 
 def _run_task(job) -> str:
