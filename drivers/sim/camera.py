@@ -27,6 +27,7 @@ MOUNT_OFFSET_M = (-0.05, 0.0, 0.18)  # camera centre: 5 cm behind and 18 cm abov
 # Camera axes in the scanner frame at head angle 0: z -> +x (forward), x -> -y (right), y -> -z (down).
 R_SCAN_CAMERA0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 RAY_CHUNK = 1 << 19  # rays per ray-cast call: about 50 MB of temporaries, whatever the image size
+AREA_SAMPLES = 3  # rays per pixel side where a photo integrates over the pixel's area (render's area_box)
 
 
 # -- the camera on the scanner head ----------------------------------------------------------------
@@ -81,33 +82,30 @@ def render(
     noise_sigma: float = 1.5,
     sky_rgb=SKY_RGB,
     chunk: int = RAY_CHUNK,
+    area_box=None,
+    area_samples: int = AREA_SAMPLES,
 ) -> np.ndarray:
     """Ray-cast one photo: (H, W, 3) uint8 RGB.
 
     Colour = surface rgb * (ambient + (1 - ambient) |cos incidence|) (a soft light at the camera);
     sky where no surface is hit; then Gaussian sensor noise of ``noise_sigma`` grey levels when an
     ``rng`` is given (none without: the noise-free image).
+
+    One ray per pixel centre, except inside ``area_box`` (u0, v0, u1, v1 in pixels, e.g. around a
+    calibration board): there each pixel is the mean of ``area_samples`` x ``area_samples`` rays spread
+    over its area, as a sensor integrates light. A point-sampled edge moves in whole-pixel steps, which
+    put the chessboard corners 0.2 px (RMS) off and the calibrated principal point 1-3 px off; a real
+    sensor has no such steps.
     """
     rays = camera.pixel_rays()
     T = np.asarray(T_site_camera, dtype=float)
     R, origin = T[:3, :3], T[:3, 3]
     out = np.empty((rays.shape[0], 3), dtype=np.float32)
     for start in range(0, rays.shape[0], chunk):
-        dirs = rays[start : start + chunk] @ R.T
-        hits = scene.cast(np.broadcast_to(origin, dirs.shape), dirs)
-        block = out[start : start + dirs.shape[0]]
-        block[:] = sky_rgb
-        t_hit = np.asarray(hits.t, dtype=float)
-        hit = np.isfinite(t_hit)
-        # Indoors nearly every ray hits: skip the gather/scatter copies then.
-        sel = slice(None) if hit.all() else np.flatnonzero(hit)
-        if hit.any():
-            d = dirs[sel]
-            points = origin + d * t_hit[sel, None]
-            _, rgb = scene.surface(points, np.asarray(hits.prim)[sel])
-            cos = np.abs(np.einsum("ij,ij->i", np.asarray(hits.normal)[sel], d))
-            block[sel] = rgb * (ambient + (1.0 - ambient) * cos.astype(np.float32))[:, None]
+        _shade(scene, origin, rays[start : start + chunk] @ R.T, ambient, sky_rgb, out[start : start + chunk])
     image = out.reshape(camera.height, camera.width, 3)
+    if area_box is not None and area_samples > 1:
+        _integrate_area(scene, camera, R, origin, area_box, area_samples, ambient, sky_rgb, chunk, image)
     if rng is not None and noise_sigma > 0:
         noise = rng.standard_normal(image.shape, dtype=np.float32)
         noise *= np.float32(noise_sigma)
@@ -116,6 +114,49 @@ def render(
     np.rint(image, out=image)
     np.clip(image, 0, 255, out=image)
     return image.astype(np.uint8)
+
+
+def _shade(scene, origin, dirs, ambient, sky_rgb, block) -> None:
+    """The colour seen along each ray ``dirs`` (site frame) from ``origin``, written into ``block``."""
+    hits = scene.cast(np.broadcast_to(origin, dirs.shape), dirs)
+    block[:] = sky_rgb
+    t_hit = np.asarray(hits.t, dtype=float)
+    hit = np.isfinite(t_hit)
+    # Indoors nearly every ray hits: skip the gather/scatter copies then.
+    sel = slice(None) if hit.all() else np.flatnonzero(hit)
+    if hit.any():
+        d = dirs[sel]
+        points = origin + d * t_hit[sel, None]
+        _, rgb = scene.surface(points, np.asarray(hits.prim)[sel])
+        cos = np.abs(np.einsum("ij,ij->i", np.asarray(hits.normal)[sel], d))
+        block[sel] = rgb * (ambient + (1.0 - ambient) * cos.astype(np.float32))[:, None]
+
+
+def _integrate_area(scene, camera, R, origin, box, k, ambient, sky_rgb, chunk, image) -> None:
+    """Replace the pixels of ``box`` in ``image`` by the mean of k x k rays over each pixel's area."""
+    u0, v0, u1, v1 = box
+    u0, v0 = max(int(math.floor(u0)), 0), max(int(math.floor(v0)), 0)
+    u1, v1 = min(int(math.ceil(u1)) + 1, camera.width), min(int(math.ceil(v1)) + 1, camera.height)
+    if u1 <= u0 or v1 <= v0:
+        return
+    offsets = (np.arange(k) + 0.5) / k - 0.5  # sub-pixel centres, pixel centres at integers (OpenCV)
+    rows = np.arange(v0, v1)
+    cols = np.arange(u0, u1, dtype=float)
+    su = (cols[:, None] + offsets[None, :]).ravel()  # (nu * k,) along a row: pixel-major, then sample
+    per_row = (u1 - u0) * k * k
+    rows_per_chunk = max(chunk // per_row, 1)
+    for r0 in range(0, len(rows), rows_per_chunk):
+        rs = rows[r0 : r0 + rows_per_chunk]
+        sv = (rs[:, None] + offsets[None, :]).ravel()  # (nr * k,)
+        # grid (row, sample-row, column, sample-column)
+        vv, uu = np.meshgrid(sv, su, indexing="ij")
+        xy = camera.undistort_pixels(np.column_stack([uu.ravel(), vv.ravel()]))
+        dirs = np.column_stack([xy, np.ones(len(xy))])
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        block = np.empty((len(dirs), 3), dtype=np.float32)
+        _shade(scene, origin, dirs @ R.T, ambient, sky_rgb, block)
+        mean = block.reshape(len(rs), k, u1 - u0, k, 3).mean(axis=(1, 3), dtype=np.float32)
+        image[rs[0] : rs[-1] + 1, u0:u1] = mean
 
 
 def visible_from(

@@ -37,6 +37,7 @@ PHOTO_EVERY_S = 3.0
 CALIBRATION_LEAD_S = 1200.0  # calibration captures happen before the day's run starts (t < 0)
 INTRINSIC_TILT_DEG = (10.0, 40.0)  # tilt of the board in the intrinsic calibration photos
 INTRINSIC_FILL = (0.35, 0.5)  # share of the image width the board covers
+BOARD_MARGIN_M = 0.06  # the scene's default white margin around a chessboard's squares
 ROBOT_KEYS = set(robot.RobotParams.__dataclass_fields__)
 
 
@@ -232,7 +233,9 @@ def _plan_intrinsic_photos(sim, scene, camera, T_site_scan, T_scan_camera0, task
             board = dict(board_spec, T_site_board=se3.to_rows(T_site_camera @ T_camera_board))
             outline = _board_outline(board)
             uv, inside = camera.project(se3.transform_points(se3.inverse(T_site_camera), outline))
-            if inside.all() and _unobstructed(scene, outline, [T_site_camera[:3, 3]]):
+            # half the white margin in view too: a board cut at its squares is often not detected
+            _, framed = camera.project(se3.transform_points(se3.inverse(T_site_camera), _board_outline(board, 0.5)))
+            if inside.all() and framed.all() and _unobstructed(scene, outline, [T_site_camera[:3, 3]]):
                 break
         else:
             raise ValueError(f"calibration: found no free place for intrinsic photo {k} in front of the camera")
@@ -301,11 +304,11 @@ def _task_rays(task, scan_rays: int, camera, sim) -> int:
     """Rays a task casts (photos, scan, visibility of the scan's points from each photo): its cost."""
     pixels = camera.width * camera.height
     if task[0] == "intrinsic":
-        return pixels
+        return 2 * pixels  # the board's area sampled 9 times
     n_photos = len(task[4])
     if task[0] == "capture":
         side = sim["calibration"]["window_deg"] / sim["calibration"]["step_deg"] + 1
-        return int(side * side) + n_photos * pixels
+        return int(side * side) + n_photos * pixels * 3 // 2
     return scan_rays * (1 + n_photos) + n_photos * pixels
 
 
@@ -313,7 +316,8 @@ def _run_task(job) -> str:
     task, spec, camera, sim, raw, truth = job
     if task[0] == "intrinsic":
         _, name, T_site_camera, board, time_iso = task
-        image = cam.render(_SCENE.with_objects([board], seed=sim["seed"]), camera, T_site_camera, rng=task_rng(sim["seed"], name))
+        image = cam.render(_SCENE.with_objects([board], seed=sim["seed"]), camera, T_site_camera, rng=task_rng(sim["seed"], name),
+                           area_box=_board_box(camera, T_site_camera, board))  # fmt: skip
         cam.write_jpeg(raw / "calibration" / "intrinsics" / name, image, time_iso=time_iso, focal_mm=sim["camera"]["focal_mm"])
         return f"intrinsic calibration photo {name}"
     kind, pid, T_site_scan, T_scan_camera0, photos, gps_time = task[:6]
@@ -333,7 +337,8 @@ def _run_task(job) -> str:
     visible = np.zeros((len(sim_scan.xyz), len(photos)), dtype=bool)
     for k, (name, angle, time_iso) in enumerate(photos):
         T_site_camera = T_site_scan @ cam.T_scan_camera_at(T_scan_camera0, angle)
-        image = cam.render(scene, camera, T_site_camera, rng=rng)
+        box = _board_box(camera, T_site_camera, task[6]) if kind == "capture" else None
+        image = cam.render(scene, camera, T_site_camera, rng=rng, area_box=box)
         cam.write_jpeg(folder / name, image, time_iso=time_iso, focal_mm=sim["camera"]["focal_mm"])
         if kind == "scan":
             visible[:, k] = cam.visible_from(scene, camera, T_site_camera, sim_scan.true_site)
@@ -354,14 +359,29 @@ def _unobstructed(scene, points: np.ndarray, viewpoints) -> bool:
     return True
 
 
-def _board_outline(board: dict) -> np.ndarray:
-    """Inner corners plus the four outer corners of the board, in the site frame."""
+def _board_box(camera, T_site_camera, board: dict, margin_px: float = 4.0):
+    """The pixel box (u0, v0, u1, v1) around a calibration board in a photo, where the photo integrates
+    over each pixel's area (cam.render); None when the board is not wholly in front of the camera."""
+    points = se3.transform_points(se3.inverse(T_site_camera), _board_outline(board))
+    if np.any(points[:, 2] <= 0):
+        return None
+    uv, _ = camera.project(points)
+    if not np.isfinite(uv).all():
+        return None
+    (u0, v0), (u1, v1) = uv.min(axis=0) - margin_px, uv.max(axis=0) + margin_px
+    return u0, v0, u1, v1
+
+
+def _board_outline(board: dict, margin_share: float = 0.0) -> np.ndarray:
+    """Inner corners plus the four outer corners of the squares, moved out by ``margin_share`` of the
+    white margin around them (detectors need some of it in view), in the site frame."""
     from drivers.sim.scene import chessboard_corners
 
     corners = chessboard_corners(board)
     T = np.asarray(board["T_site_board"], dtype=float)
     sq, cols, rows = board["square_m"], board["cols"], board["rows"]
-    outer = np.array([[-sq, -sq, 0], [cols * sq, -sq, 0], [-sq, rows * sq, 0], [cols * sq, rows * sq, 0]], dtype=float)
+    e = sq + margin_share * board.get("margin_m", BOARD_MARGIN_M)
+    outer = np.array([[-e, -e, 0], [(cols - 1) * sq + e, -e, 0], [-e, (rows - 1) * sq + e, 0], [(cols - 1) * sq + e, (rows - 1) * sq + e, 0]], dtype=float)
     return np.vstack([corners, se3.transform_points(T, outer)])
 
 

@@ -386,3 +386,31 @@ def test_jpeg_exif_and_determinism(tmp_path, T_site_camera):
     assert exif[ExifTags.Base.DateTime] == sub[ExifTags.Base.DateTimeOriginal] == "2025:06:14 09:41:07"
     assert (sub[ExifTags.Base.ExifImageWidth], sub[ExifTags.Base.ExifImageHeight]) == (480, small.height)
     assert sub[ExifTags.Base.FocalLength].numerator / sub[ExifTags.Base.FocalLength].denominator == 18.0
+
+
+
+def test_area_integration_samples_each_pixel_over_its_area(T_site_camera):
+    """Inside render's area box each pixel is the mean of k x k rays over its area: with k = 1 the rays
+    are the pixel centres again (the same image); with k = 3 the pixels a white cube's outline crosses
+    take the share of the pixel it covers (grey levels between wall and cube), where one ray per pixel
+    gives only the two; outside the box nothing changes."""
+    small = C.Camera.from_dslr(320)
+    R = T_site_camera[:3, :3]
+    centre = R @ [0.0, 0.0, 3.0] + T_site_camera[:3, 3]
+    # a white cube facing the camera, turned 0.35 rad about the view axis: slanted straight edges
+    cube = o3d.geometry.TriangleMesh.create_box(0.6, 0.6, 0.6).translate((-0.3, -0.3, -0.3))
+    cube.rotate(R @ se3.from_axis_angle([0, 0, 1], 0.35)[:3, :3], center=(0, 0, 0)).translate(centre)
+    scene = room_around(T_site_camera, extras=[cube])
+    plain = C.render(scene, small, T_site_camera)
+    box = (80, 50, 240, 170)
+    again = plain.astype(np.float32)
+    C._integrate_area(scene, small, T_site_camera[:3, :3], T_site_camera[:3, 3], box, 1, 0.55, C.SKY_RGB, 1 << 12, again)
+    assert np.abs(again - plain).max() <= 0.5  # the pixel centres, up to the stored image's rounding
+    smooth = C.render(scene, small, T_site_camera, area_box=box, area_samples=3)
+    assert np.array_equal(smooth[:50], plain[:50]) and np.array_equal(smooth[:, 241:], plain[:, 241:])
+    def mixed(image):  # pixels between the wall (below 90) and the cube's face (above 230)
+        grey = image[50:171, 80:241, 0].astype(int)
+        return int(((grey > 100) & (grey < 220)).sum())
+
+    assert plain[..., 0].max() > 230 and mixed(plain) == 0
+    assert mixed(smooth) > 100  # the outline, about one pixel wide
