@@ -283,7 +283,8 @@ def test_bunny_against_bun_conf(bunny):
 
 
 @pytest.mark.xfail(strict=True, reason="issue #4's median 0.1 deg against bun.conf is not reached (0.15 deg): "
-                   "bun.conf aligns ten views, here six; even pairwise minima from bun.conf move 0.1-0.4 deg")
+                   "started at bun.conf itself the optimiser moves the views by a median 0.14 deg, with six views "
+                   "or all ten (docs/registration.md): the reference is good to about 0.15 deg")
 def test_bunny_median_rotation(bunny):
     _, after, _, _ = bunny
     assert np.median(after[1:, 1]) <= 0.1
