@@ -15,7 +15,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -23,6 +22,7 @@ sys.path.insert(0, str(REPO))
 from drivers import ply  # noqa: E402
 from drivers.stanford_conf import read_conf  # noqa: E402
 from scanflow import lum, se3  # noqa: E402
+from scanflow.pairgraph import overlapping_pairs  # noqa: E402
 
 SIX = ["bun000", "bun045", "bun090", "bun180", "bun270", "bun315"]
 FOUR = ["top2", "top3", "chin", "ear_back"]
@@ -43,14 +43,7 @@ def main():
     views = SIX + (FOUR if args.ten else [])
     points = {v: ply.read(folder / f"{v}.ply").xyz for v in views}
     truth = read_conf(folder / "bun.conf")
-    edges = []  # consecutive views, and every pair of which 10 % of the points overlap at bun.conf
-    for i, a in enumerate(views):
-        tree = cKDTree(points[a])
-        for b in views[i + 1:]:
-            moved = se3.transform_points(se3.inverse(truth[a]) @ truth[b], points[b])
-            dist, _ = tree.query(moved, distance_upper_bound=0.002)
-            if views.index(b) == i + 1 or np.mean(np.isfinite(dist)) > 0.10:
-                edges.append((a, b))
+    edges = overlapping_pairs(points, truth, views, 0.002, 0.10)  # as the bunny test, at bun.conf's poses
     print(f"# {len(views)} views, {len(edges)} edges, started at bun.conf; errors of the six turntable views")
     print("| measurement | voxel (mm) | pair distance (mm) | median (mm, deg) | max (mm, deg) |")
     print("|---|---:|---:|---:|---:|")

@@ -1,7 +1,7 @@
 """Benchmark: a whole campaign end to end (issue #8 part 5): wall, CPU, peak memory per stage, job start-up.
 
     python bench/campaign.py [--site garden-house] [--workdir DIR] [--keep] [--cores 2]
-    python bench/campaign.py --site tiny --step-deg 0.07     # scans of ~10 million points
+    python bench/campaign.py --site tiny --step-deg 0.06     # scans of ~10 million points (0.07: 7.35 M)
     python bench/campaign.py --raw-from /tmp/earlier-run      # reuse a run's generated raw data
 
 Runs the site's workflow in a scratch directory (``--workdir``, default a temporary one) in two steps,
@@ -145,7 +145,7 @@ def markdown(rows: list[dict], totals: dict) -> str:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--site", default="garden-house")
-    ap.add_argument("--step-deg", type=float, help="simulated scanner step (0.07: ~10 M points per scan)")
+    ap.add_argument("--step-deg", type=float, help="simulated scanner step (0.06: ~10 M points per scan, 0.07: 7.35 M)")
     ap.add_argument("--workdir", type=Path, help="run here (kept) instead of a temporary folder")
     ap.add_argument("--keep", action="store_true", help="keep the temporary folder")
     ap.add_argument("--cores", type=int, default=2)

@@ -46,6 +46,18 @@ def overlap_fraction(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b: np.ndarray, to
     return float(np.mean(d < tolerance_m)) if len(d) else 0.0
 
 
+def overlapping_pairs(points: dict, poses: dict, scan_ids: list[str], tolerance_m: float, min_share: float) -> list[tuple[str, str]]:
+    """Consecutive scans, and every other pair of which more than ``min_share`` of the later scan's points
+    lie within ``tolerance_m`` of the earlier one's at ``poses`` (site-frame poses of the scans)."""
+    pairs = []
+    for i, a in enumerate(scan_ids):
+        for j, b in enumerate(scan_ids[i + 1 :], i + 1):
+            T_a_b = se3.inverse(poses[a]) @ poses[b]
+            if j == i + 1 or overlap_fraction(points[a], points[b], T_a_b, tolerance_m) > min_share:
+                pairs.append((a, b))
+    return pairs
+
+
 def chain_poses(scan_ids: list[str], registered: list[dict], reference_pose: np.ndarray) -> dict[str, np.ndarray]:
     """Poses over a spanning tree of the registered pairs, grown from the reference (the first scan).
 

@@ -13,10 +13,10 @@ import jsonschema
 import numpy as np
 import pytest
 import yaml
-from scipy.spatial import cKDTree
 
 from scanflow import lum, posegraph, se3
 from scanflow.errors import ScanflowError
+from scanflow.pairgraph import overlapping_pairs
 from scanflow.scan import Scan
 from scanflow.scanfile import write_scan
 
@@ -254,14 +254,7 @@ def bunny():
     points = {v: ply.read(folder / f"{v}.ply").xyz for v in VIEWS}
     prior = {v: se3.from_axis_angle([0, 1, 0], np.radians(int(v[3:]))) for v in VIEWS}  # config/sites/bunny.yaml
     icp = _bunny_icp(points, prior)
-    edges = []  # sequential pairs, and every other pair of which 10 % of the points overlap at the ICP poses
-    for i, a in enumerate(VIEWS):
-        tree = cKDTree(points[a])
-        for b in VIEWS[i + 1:]:
-            moved = se3.transform_points(se3.inverse(icp[a]) @ icp[b], points[b])
-            dist, _ = tree.query(moved, distance_upper_bound=0.002)
-            if VIEWS.index(b) == i + 1 or np.mean(np.isfinite(dist)) > 0.10:
-                edges.append((a, b))
+    edges = overlapping_pairs(points, icp, VIEWS, 0.002, 0.10)  # and 10 % of the points overlap at the ICP poses
     params = {"voxel_m": 0.001, "max_pair_distance_m": 0.002, "measurement": "point_to_point"}  # as the bunny site
     poses, report = lum.optimise_scans(points, icp, edges, VIEWS[0], params)
     truth = read_conf(folder / "bun.conf")
