@@ -21,3 +21,4 @@ dependencies:
       - matplotlib==3.11.2
       - bagit==1.9.0
       - snakemake-executor-plugin-slurm==2.8.0
+      - threadpoolctl==3.6.0
