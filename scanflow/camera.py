@@ -188,7 +188,8 @@ class Camera:
         return _pixel_rays(self._key())
 
     def _key(self) -> tuple:
-        return dataclasses.astuple(self)
+        # the fields are numbers: a plain tuple, not astuple's deep copy (10x slower, and called per projection)
+        return tuple(getattr(self, f.name) for f in dataclasses.fields(self))
 
 
 # -- intrinsics maths (module level so results cache on the parameter tuple) ------------------------

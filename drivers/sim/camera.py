@@ -28,6 +28,7 @@ MOUNT_OFFSET_M = (-0.05, 0.0, 0.18)  # camera centre: 5 cm behind and 18 cm abov
 R_SCAN_CAMERA0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 RAY_CHUNK = 1 << 19  # rays per ray-cast call: about 50 MB of temporaries, whatever the image size
 AREA_SAMPLES = 3  # rays per pixel side where a photo integrates over the pixel's area (render's area_box)
+EDGE_LEVELS = 1.5  # change within a pixel's 3 x 3 neighbourhood (grey levels, > one step of a texture) that calls for the area integral
 
 
 # -- the camera on the scanner head ----------------------------------------------------------------
@@ -92,8 +93,8 @@ def render(
     ``rng`` is given (none without: the noise-free image).
 
     One ray per pixel centre, except inside ``area_box`` (u0, v0, u1, v1 in pixels, e.g. around a
-    calibration board): there each pixel is the mean of ``area_samples`` x ``area_samples`` rays spread
-    over its area, as a sensor integrates light. A point-sampled edge moves in whole-pixel steps, which
+    calibration board): there each pixel where the image changes (edges, corners) is the mean of
+    ``area_samples`` x ``area_samples`` rays spread over its area, as a sensor integrates light. A point-sampled edge moves in whole-pixel steps, which
     put the chessboard corners 0.2 px (RMS) off and the calibrated principal point 1-3 px off; a real
     sensor has no such steps.
     """
@@ -132,31 +133,49 @@ def _shade(scene, origin, dirs, ambient, sky_rgb, block) -> None:
         block[sel] = rgb * (ambient + (1.0 - ambient) * cos.astype(np.float32))[:, None]
 
 
-def _integrate_area(scene, camera, R, origin, box, k, ambient, sky_rgb, chunk, image) -> None:
-    """Replace the pixels of ``box`` in ``image`` by the mean of k x k rays over each pixel's area."""
-    u0, v0, u1, v1 = box
-    u0, v0 = max(int(math.floor(u0)), 0), max(int(math.floor(v0)), 0)
-    u1, v1 = min(int(math.ceil(u1)) + 1, camera.width), min(int(math.ceil(v1)) + 1, camera.height)
-    if u1 <= u0 or v1 <= v0:
+def _integrate_area(scene, camera, R, origin, box, k, ambient, sky_rgb, chunk, image, *, every_pixel=False) -> None:
+    """Replace the pixels of ``box`` in ``image`` by the mean of k x k rays over each pixel's area.
+
+    Only where the one-ray image changes within a pixel's 3 x 3 neighbourhood (edges, corners, texture):
+    elsewhere the k x k mean of a locally smooth image is its centre value to second order, and the
+    board's squares are large and flat. On a calibration photo that is about a tenth of the box's pixels;
+    ``every_pixel`` integrates all of them (for the test that the two agree)."""
+    rows, cols = _area_pixels(image, box, camera, every_pixel)
+    if rows.size == 0:
         return
     offsets = (np.arange(k) + 0.5) / k - 0.5  # sub-pixel centres, pixel centres at integers (OpenCV)
-    rows = np.arange(v0, v1)
-    cols = np.arange(u0, u1, dtype=float)
-    su = (cols[:, None] + offsets[None, :]).ravel()  # (nu * k,) along a row: pixel-major, then sample
-    per_row = (u1 - u0) * k * k
-    rows_per_chunk = max(chunk // per_row, 1)
-    for r0 in range(0, len(rows), rows_per_chunk):
-        rs = rows[r0 : r0 + rows_per_chunk]
-        sv = (rs[:, None] + offsets[None, :]).ravel()  # (nr * k,)
-        # grid (row, sample-row, column, sample-column)
-        vv, uu = np.meshgrid(sv, su, indexing="ij")
-        xy = camera.undistort_pixels(np.column_stack([uu.ravel(), vv.ravel()]))
+    dv, du = np.meshgrid(offsets, offsets, indexing="ij")  # k x k samples, row-major within a pixel
+    du, dv = du.ravel(), dv.ravel()
+    per_chunk = max(chunk // (k * k), 1)
+    for start in range(0, rows.size, per_chunk):
+        r, c = rows[start : start + per_chunk], cols[start : start + per_chunk]
+        uv = np.column_stack([(c[:, None] + du[None, :]).ravel(), (r[:, None] + dv[None, :]).ravel()])
+        xy = camera.undistort_pixels(uv)
         dirs = np.column_stack([xy, np.ones(len(xy))])
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         block = np.empty((len(dirs), 3), dtype=np.float32)
         _shade(scene, origin, dirs @ R.T, ambient, sky_rgb, block)
-        mean = block.reshape(len(rs), k, u1 - u0, k, 3).mean(axis=(1, 3), dtype=np.float32)
-        image[rs[0] : rs[-1] + 1, u0:u1] = mean
+        image[r, c] = block.reshape(len(r), k * k, 3).mean(axis=1, dtype=np.float32)
+
+
+def _area_pixels(image, box, camera, every_pixel: bool):
+    """(rows, cols) of the pixels of ``box`` (u0, v0, u1, v1) to integrate over their area, row-major."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    u0, v0, u1, v1 = box
+    u0, v0 = max(int(math.floor(u0)), 0), max(int(math.floor(v0)), 0)
+    u1, v1 = min(int(math.ceil(u1)) + 1, camera.width), min(int(math.ceil(v1)) + 1, camera.height)
+    if u1 <= u0 or v1 <= v0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    if every_pixel:
+        rr, cc = np.meshgrid(np.arange(v0, v1), np.arange(u0, u1), indexing="ij")
+        return rr.ravel(), cc.ravel()
+    # one pixel of context around the box, so that its border pixels see their whole neighbourhood
+    a0, b0 = max(v0 - 1, 0), max(u0 - 1, 0)
+    patch = image[a0 : min(v1 + 1, camera.height), b0 : min(u1 + 1, camera.width)]
+    spread = (maximum_filter(patch, size=(3, 3, 1), mode="nearest") - minimum_filter(patch, size=(3, 3, 1), mode="nearest")).max(axis=2)
+    rr, cc = np.nonzero(spread[v0 - a0 : v1 - a0, u0 - b0 : u1 - b0] > EDGE_LEVELS)
+    return rr + v0, cc + u0
 
 
 def visible_from(

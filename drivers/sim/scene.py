@@ -52,6 +52,10 @@ CYLINDER_SEGMENTS = 32  # radius 0.2 m -> facets within 1 mm of the circle
 MAX_REFLECTANCE = 0.85  # everything but markers stays below this
 MARKER_REFLECTANCE = 0.99
 ROBOT_HEIGHT_M = 1.0  # wall pieces starting below this are obstacles for is_free
+# Embree threads per ray cast, 0 = all cores. The simulator's worker processes set 1 (set_ray_threads):
+# two workers each spreading every cast over both cores kept 4 threads on 2 cores, and the idle TBB
+# threads spin, which cost more CPU than the casts themselves. Each ray's hit is the same either way.
+RAY_THREADS = 0
 
 _ROOM_KEYS = (
     "id",
@@ -558,7 +562,7 @@ class Scene:
         rays = np.empty((n, 6), np.float32)
         rays[:, :3] = o
         rays[:, 3:] = d
-        ans = self._raycaster().cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=0)
+        ans = self._raycaster().cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=RAY_THREADS)
         del rays
         # Full-length arrays and in-place operations throughout: at 1M rays the cost is memory traffic.
         t = ans["t_hit"].numpy().astype(np.float64)
@@ -822,6 +826,12 @@ def _chessboard_spec(o, path):
     if "id" in o:
         board["id"] = str(o["id"])
     return board
+
+
+def set_ray_threads(n: int) -> None:
+    """Embree threads for every later ray cast of this process (0: all cores); see RAY_THREADS."""
+    global RAY_THREADS
+    RAY_THREADS = int(n)
 
 
 def chessboard_corners(obj: dict) -> np.ndarray:

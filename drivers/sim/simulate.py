@@ -291,7 +291,9 @@ def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) ->
     camera.pixel_rays()  # cached: computed once here, inherited by the forked workers
     scene.cast(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))  # and the ray-casting structure
     if workers > 1:
-        with multiprocessing.get_context("fork").Pool(workers) as pool:
+        from drivers.sim.scene import set_ray_threads
+
+        with multiprocessing.get_context("fork").Pool(workers, initializer=set_ray_threads, initargs=(1,)) as pool:
             for done, name in enumerate(pool.imap(_run_task, jobs), 1):
                 log.info("%s written (%d/%d, %.0f s)", name, done, len(jobs), time.monotonic() - started)
     else:
@@ -377,8 +379,8 @@ def _board_outline(board: dict, margin_share: float = 0.0) -> np.ndarray:
     white margin around them (detectors need some of it in view), in the site frame."""
     from drivers.sim.scene import chessboard_corners
 
-    corners = chessboard_corners(board)
     T = np.asarray(board["T_site_board"], dtype=float)
+    corners = chessboard_corners({**board, "T_site_board": T})  # an array pose: a board built here, not validated again
     sq, cols, rows = board["square_m"], board["cols"], board["rows"]
     e = sq + margin_share * board.get("margin_m", BOARD_MARGIN_M)
     outer = np.array([[-e, -e, 0], [(cols - 1) * sq + e, -e, 0], [-e, (rows - 1) * sq + e, 0], [(cols - 1) * sq + e, (rows - 1) * sq + e, 0]], dtype=float)

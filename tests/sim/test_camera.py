@@ -56,6 +56,12 @@ class BoxScene:
         return np.full(points.shape[0], 0.5), rgb
 
 
+class FlatWalls(BoxScene):
+    def surface(self, points, prim):
+        rgb = np.where((prim >= self.n_room)[:, None], np.uint8(255), np.uint8(60))
+        return np.full(points.shape[0], 0.5), np.broadcast_to(rgb, (len(prim), 3)).copy()
+
+
 @pytest.fixture(scope="module")
 def cam():
     return C.Camera.from_dslr(1600, principal_offset_px=(6.0, -4.0))
@@ -414,3 +420,26 @@ def test_area_integration_samples_each_pixel_over_its_area(T_site_camera):
 
     assert plain[..., 0].max() > 230 and mixed(plain) == 0
     assert mixed(smooth) > 100  # the outline, about one pixel wide
+
+
+def test_area_integration_only_where_the_image_changes_gives_the_whole_box_integral(T_site_camera):
+    """render integrates only the pixels whose 3 x 3 neighbourhood changes (the cube's outline): the
+    result equals integrating every pixel of the box (within a tenth of a grey level), from far fewer rays.
+    The walls are one flat grey here, as a calibration board's squares are."""
+    small = C.Camera.from_dslr(320)
+    R, origin = T_site_camera[:3, :3], T_site_camera[:3, 3]
+    centre = R @ [0.0, 0.0, 3.0] + origin
+    cube = o3d.geometry.TriangleMesh.create_box(0.6, 0.6, 0.6).translate((-0.3, -0.3, -0.3))
+    cube.rotate(R @ se3.from_axis_angle([1, 1, 0], 0.5)[:3, :3], center=(0, 0, 0)).translate(centre)
+    scene = FlatWalls(T_site_camera[:3, 3] - 8.0, (16.0, 16.0, 16.0), [cube])
+    box = (60, 30, 260, 190)
+    base = np.empty((small.height * small.width, 3), np.float32)  # one ray per pixel, before noise and rounding
+    C._shade(scene, origin, small.pixel_rays() @ R.T, 0.55, C.SKY_RGB, base)
+    base = base.reshape(small.height, small.width, 3)
+    edges, whole = base.copy(), base.copy()
+    C._integrate_area(scene, small, R, origin, box, 3, 0.55, C.SKY_RGB, 1 << 12, edges)
+    C._integrate_area(scene, small, R, origin, box, 3, 0.55, C.SKY_RGB, 1 << 12, whole, every_pixel=True)
+    chosen = len(C._area_pixels(base, box, small, False)[0])
+    assert chosen < 0.25 * len(C._area_pixels(base, box, small, True)[0])
+    assert np.abs(edges - whole).max() <= 0.1
+    assert np.abs(whole - base).max() > 50  # the integral changed the outline's pixels: the test can see a miss
