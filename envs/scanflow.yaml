@@ -22,3 +22,4 @@ dependencies:
       - bagit==1.9.0
       - snakemake-executor-plugin-slurm==2.8.0
       - threadpoolctl==3.6.0
+      - numba==0.68.1

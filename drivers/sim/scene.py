@@ -262,12 +262,38 @@ def _on_lattice(f, a, b):
     return f(ga.ravel(), gb.ravel()).take(index)
 
 
-def _vnoise(x, y, scale: float, salt: int) -> np.ndarray:
-    """2D value noise in [0, 1] with lattice spacing ``scale`` metres, rotated and shifted per salt so
-    that octaves do not share lattice lines (which would show up as axis-aligned structure)."""
+def _vnoise_params(scale: float, salt: int):
+    """Rotation (c, s) over the lattice spacing and shift (ox, oy) of one octave: per salt, so that octaves
+    do not share lattice lines (which would show up as axis-aligned structure)."""
     a = (salt & 0xFFFF) / 65536.0 * 2 * math.pi
-    c, s = math.cos(a) / scale, math.sin(a) / scale
-    ox, oy = ((salt >> 16) & 0xFF) / 256.0, ((salt >> 24) & 0xFF) / 256.0
+    return math.cos(a) / scale, math.sin(a) / scale, ((salt >> 16) & 0xFF) / 256.0, ((salt >> 24) & 0xFF) / 256.0
+
+
+def _vnoise(x, y, scale: float, salt: int) -> np.ndarray:
+    """2D value noise in [0, 1] with lattice spacing ``scale`` metres (compiled loop, kernels.vnoise_add)."""
+    out = np.zeros(np.shape(x), np.float32)
+    _vnoise_add(x, y, scale, salt, np.float32(1.0), out)
+    return out
+
+
+def _vnoise_add(x, y, scale: float, salt: int, weight, out) -> None:
+    """out += weight * _vnoise(x, y, scale, salt); x and y float32 or float64 arrays of out's shape."""
+    from drivers.sim.kernels import vnoise_add
+
+    x, y = np.asarray(x), np.asarray(y)
+    if x.dtype != y.dtype or x.dtype not in (np.float32, np.float64) or x.shape != out.shape:
+        out += weight * _vnoise_numpy(x, y, scale, salt)  # (the compiled loop wants one float type)
+        return
+    c, s, ox, oy = (x.dtype.type(v) for v in _vnoise_params(scale, salt))  # numpy's weak scalars: x's type
+    flat = out.reshape(-1)
+    vnoise_add(np.ascontiguousarray(x).reshape(-1), np.ascontiguousarray(y).reshape(-1), c, s, ox, oy, salt, np.float32(weight), flat)
+    if not np.shares_memory(flat, out):
+        out[...] = flat.reshape(out.shape)
+
+
+def _vnoise_numpy(x, y, scale: float, salt: int) -> np.ndarray:
+    """The numpy reference of _vnoise (same bits): whole-array operations and lattice tables."""
+    c, s, ox, oy = _vnoise_params(scale, salt)
     gx = c * x - s * y + ox
     gy = s * x + c * y + oy
     fx = np.floor(gx)
@@ -307,7 +333,7 @@ def _fbm(x, y, scales, weights, salt: int, contrast: float = 1.0) -> np.ndarray:
     """Weighted sum of value-noise octaves, stretched by ``contrast`` about 0.5 and clipped to [0, 1]."""
     total = np.zeros(np.shape(x), np.float32)
     for k, (sc, w) in enumerate(zip(scales, weights)):
-        total += np.float32(w) * _vnoise(x, y, sc, _mix_int(salt + 0x1000193 * (k + 1)))
+        _vnoise_add(x, y, sc, _mix_int(salt + 0x1000193 * (k + 1)), np.float32(w), total)
     total *= np.float32(1.0 / sum(weights))
     if contrast != 1.0:
         total = np.clip(np.float32(0.5) + np.float32(contrast) * (total - np.float32(0.5)), 0, 1)

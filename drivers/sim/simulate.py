@@ -290,6 +290,7 @@ def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) ->
     jobs = [(tasks[i], spec, camera, sim, raw, truth) for i in order]
     camera.pixel_rays()  # cached: computed once here, inherited by the forked workers
     scene.cast(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))  # and the ray-casting structure
+    scene.surface(np.zeros((1, 3)), np.zeros(1, np.int64))  # and the compiled texture loops (numba, ~1 s)
     if workers > 1:
         from drivers.sim.scene import set_ray_threads
 

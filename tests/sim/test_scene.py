@@ -486,3 +486,24 @@ def test_twelve_room_scene_casts_a_million_rays():
         f"cast + surface {t_total:.3f} s"
     )
     assert hits.hit.mean() > 0.5 and refl[hits.hit].std() > 0.05
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_compiled_value_noise_gives_the_numpy_bits(dtype):
+    """The textures' value noise runs as a compiled loop (drivers/sim/kernels.py); it must give the bits of
+    the numpy version, over spread points (hashes per point) and dense ones (lattice tables), negatives too."""
+    from drivers.sim import scene as S
+
+    rng = np.random.default_rng(5)
+    spread = rng.uniform(-60, 60, (2, 50_000)).astype(dtype)  # far more cells than points: hashed per point
+    dense = rng.uniform(-0.3, 0.2, (2, 50_000)).astype(dtype)  # a few cells: the lattice-table path
+    for x, y in (spread, dense):
+        for scale, salt in ((0.05, 0x1234ABCD), (0.5, 7), (2.0, 0xFFFFFFFF)):
+            got, ref = S._vnoise(x, y, scale, salt), S._vnoise_numpy(x, y, scale, salt)
+            assert got.dtype == ref.dtype == np.float32 and np.array_equal(got, ref)
+            assert 0.0 <= got.min() and got.max() < 1.0
+    assert S._vnoise(spread[0], spread[1], 0.5, 7).std() > 0.1  # noise, not a constant
+    # the weighted octave sum as _fbm forms it
+    total = np.zeros(len(dense[0]), np.float32)
+    S._vnoise_add(dense[0], dense[1], 0.15, 99, np.float32(0.35), total)
+    assert np.array_equal(total, np.float32(0.35) * S._vnoise_numpy(dense[0], dense[1], 0.15, 99))
