@@ -1444,9 +1444,9 @@ def _add_chessboard(mesh, b, params, rooms, obst, plan, rng):
     own = len(params) - 1
     mats = [MAT["board"]] * 5 + [MAT["chessboard"]]
     mesh.oriented_box(T, [-s - m, -s - m, -th], [b["cols"] * s + m, b["rows"] * s + m, 0.0], mats, own)
-    # mount: a stub out of the back, a post down, a tripod to the floor
+    # mount: an arm out of the back, a post down, a tripod to the floor
     back = _transform(T, np.array([[(b["cols"] - 1) * s / 2, (b["rows"] - 1) * s / 2, -th]]))[0]
-    stub = back - 0.06 * T[:3, 2]
+    stub = back - _arm_length(T, b, back) * T[:3, 2]
     v, f = _cylinder(back, stub, 0.015, 8)
     mesh.add(v, f, MAT["metal"], own)
     k = _room_at(rooms, stub[0], stub[1])
@@ -1458,6 +1458,27 @@ def _add_chessboard(mesh, b, params, rooms, obst, plan, rng):
     else:
         head = stub
     _add_tripod(mesh, head, fz, rng, own, obst, plan)
+
+
+BOARD_ARM_M = 0.06  # the mount's arm behind an upright board
+BOARD_POST_CLEARANCE_M = 0.02  # the post stays this far behind a tilted board's back
+
+
+def _arm_length(T, b, back) -> float:
+    """Length of the arm from the board's back centre (along -z of the board) to the vertical post, so that
+    the post clears the board down to the board's lowest point. A board facing downwards leans its lower
+    half back over the post: with a 6 cm arm the post came through the face of a 40-degree tilted board
+    (the demo's board_00.jpg), covering two corners."""
+    s, m, th = b["square_m"], b["margin_m"], b["thickness_m"]
+    corners = np.array([[x, y, z] for x in (-s - m, b["cols"] * s + m) for y in (-s - m, b["rows"] * s + m) for z in (-th, 0.0)])
+    z_low = _transform(T, corners)[:, 2].min()
+    nz = float(T[2, 2])  # the up component of the board's front normal
+    if nz >= 0:  # facing level or up: going down the post moves away from the board
+        return BOARD_ARM_M
+    # The post point at height z lies L (1 - nz^2) + (back_z - z) nz behind the back face (the arm leaves it
+    # along -n, the post drops along -up); at the board's lowest point that must be the clearance.
+    need = (BOARD_POST_CLEARANCE_M - nz * (back[2] - z_low)) / max(1.0 - nz * nz, 1e-3)
+    return max(BOARD_ARM_M, need)
 
 
 # ---------------------------------------------------------------------------------------------------

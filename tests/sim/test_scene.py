@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from drivers.sim.scene import MAT, build_scene, chessboard_corners
+from scanflow import se3
 
 ROOM = {"id": "r", "x": [0.0, 6.0], "y": [0.0, 4.0], "height_m": 3.0}
 
@@ -297,6 +298,29 @@ def test_chessboard_corners_and_squares():
     assert np.all(np.linalg.norm(mount[:, :2] - centre[:2], axis=1) < 1.0)
     assert not scene.is_free(centre[None, :2])[0] and base.is_free(centre[None, :2])[0]
     assert len(scene.objects) == 1 and scene.objects[0]["cols"] == 9
+
+
+@pytest.mark.parametrize("tilt_deg", [-40.0, -20.0, 0.0, 20.0, 40.0])
+def test_the_board_mount_stays_behind_a_tilted_board(tilt_deg):
+    """Nothing of the mount (arm, post, tripod) lies in front of the board's face, whichever way the board
+    is tilted about its horizontal axis: every point of a fine grid over the face, seen along the face's
+    normal from 1.5 m, is the chessboard. With a fixed 6 cm arm the post came through a board facing 40
+    degrees downwards (the demo's intrinsic photo board_00)."""
+    base = build_scene({"rooms": [ROOM]}, seed=1)
+    z = unit([-1.0, 0.0, 0.0])
+    x = unit(np.cross([0, 0, -1.0], z))
+    T = np.eye(4)
+    T[:3, :3] = se3.from_axis_angle(x, np.radians(tilt_deg))[:3, :3] @ np.stack([x, np.cross(z, x), z], 1)
+    T[:3, 3] = [4.0, 2.3, 1.4]
+    board = {"type": "chessboard", "T_site_board": T.tolist(), "cols": 9, "rows": 6, "square_m": 0.08}
+    scene = base.with_objects([board], seed=5)
+    u, v = np.meshgrid(np.linspace(-0.075, 8 * 0.08 + 0.075, 60), np.linspace(-0.075, 5 * 0.08 + 0.075, 40))
+    face = se3.transform_points(T, np.stack([u.ravel(), v.ravel(), np.zeros(u.size)], 1))
+    normal = T[:3, 2]
+    hits = scene.cast(face + 1.5 * normal, np.broadcast_to(-normal, face.shape))
+    assert np.all(scene.material[hits.prim] == MAT["chessboard"]), f"{np.sum(scene.material[hits.prim] != MAT['chessboard'])} face points covered"
+    assert np.abs(hits.t - 1.5).max() < 1e-6
+    assert (T[2, 2] < -0.5) == (tilt_deg == -40.0)  # the steepest case faces downwards (the one that failed)
 
 
 def test_is_free(two_rooms):
