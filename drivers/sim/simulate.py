@@ -232,10 +232,14 @@ def _plan_intrinsic_photos(sim, scene, camera, T_site_scan, T_scan_camera0, task
             T_camera_board = se3.make(R, centre_cam - R @ centre_local)
             board = dict(board_spec, T_site_board=se3.to_rows(T_site_camera @ T_camera_board))
             outline = _board_outline(board)
+            # the free line of sight first: near the start pose's wall it fails 19 times in 20, and it is
+            # the cheapest test (no test draws random numbers: their order changes no outcome)
+            if not _unobstructed(scene, outline, [T_site_camera[:3, 3]]):
+                continue
             uv, inside = camera.project(se3.transform_points(se3.inverse(T_site_camera), outline))
             # half the white margin in view too: a board cut at its squares is often not detected
             _, framed = camera.project(se3.transform_points(se3.inverse(T_site_camera), _board_outline(board, 0.5)))
-            if inside.all() and framed.all() and _unobstructed(scene, outline, [T_site_camera[:3, 3]]):
+            if inside.all() and framed.all():
                 break
         else:
             raise ValueError(f"calibration: found no free place for intrinsic photo {k} in front of the camera")
