@@ -54,14 +54,31 @@ def run(site: str, workers: int) -> dict:
         return summary
 
 
+QUIET_REFERENCE_S = 3.1  # machine_speed() on this VM when nothing else ran on its host (2026-12-19)
+
+
+def machine_speed() -> tuple[float, float]:
+    """Seconds of a fixed pure-Python loop, alone and with a second copy running beside it: a cloud VM's
+    speed varies by half with its host's load (the same demo generation took 78-94 s on one day), so
+    the table's times are to be read against this reference (QUIET_REFERENCE_S on a quiet host)."""
+    code = "import time; t = time.perf_counter(); s = 0\nfor i in range(20_000_000): s += i * i\nprint(time.perf_counter() - t)"
+    alone = float(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True).stdout)
+    pair = [subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    beside = max(float(p.communicate()[0]) for p in pair)
+    return alone, beside
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("sites", nargs="*", default=["tiny", "demo"])
     p.add_argument("--workers", type=int, default=2)
     args = p.parse_args()
+    alone, beside = machine_speed()
     rows = [run(site, args.workers) for site in args.sites]
     print(f"# scanflow simulation benchmark - {platform.node()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"{args.workers} workers, {time.strftime('%Y-%m-%d')}")
+    print(f"# machine speed: a fixed Python loop {alone:.2f} s alone, {beside:.2f} s with a second beside it "
+          f"({QUIET_REFERENCE_S} s alone on a quiet host)")
     print("| site | scans | photos | files | MB written | wall (s) | CPU (s) | peak memory (MB) |")
     print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
