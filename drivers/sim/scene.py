@@ -291,6 +291,11 @@ def _vnoise_add(x, y, scale: float, salt: int, weight, out) -> None:
         out[...] = flat.reshape(out.shape)
 
 
+def compile_texture_loops() -> None:
+    """Compile the texture loops now (numba, about 1.5 s) rather than in each worker process on first use."""
+    _vnoise(np.zeros(1, np.float32), np.zeros(1, np.float32), 1.0, 0)
+
+
 def _vnoise_numpy(x, y, scale: float, salt: int) -> np.ndarray:
     """The numpy reference of _vnoise (same bits): whole-array operations and lattice tables."""
     c, s, ox, oy = _vnoise_params(scale, salt)

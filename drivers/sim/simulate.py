@@ -285,6 +285,8 @@ _SCENE = None  # the scene of the running campaign, inherited by forked workers
 
 def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) -> None:
     """Scans, photos and calibration captures, independent of each other: run in ``workers`` processes."""
+    from drivers.sim.scene import compile_texture_loops, set_ray_threads
+
     global _SCENE
     _SCENE = scene
     # The longest first, so that the two workers finish together (each task writes only its own files
@@ -294,10 +296,8 @@ def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) ->
     jobs = [(tasks[i], spec, camera, sim, raw, truth) for i in order]
     camera.pixel_rays()  # cached: computed once here, inherited by the forked workers
     scene.cast(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))  # and the ray-casting structure
-    scene.surface(np.zeros((1, 3)), np.zeros(1, np.int64))  # and the compiled texture loops (numba, ~1 s)
+    compile_texture_loops()  # and the compiled texture loops (whatever material the first triangle has)
     if workers > 1:
-        from drivers.sim.scene import set_ray_threads
-
         with multiprocessing.get_context("fork").Pool(workers, initializer=set_ray_threads, initargs=(1,)) as pool:
             for done, name in enumerate(pool.imap(_run_task, jobs), 1):
                 log.info("%s written (%d/%d, %.0f s)", name, done, len(jobs), time.monotonic() - started)
