@@ -1,9 +1,10 @@
-"""Compiled (numba) loops for the procedural textures' value noise: one pass over the points per octave.
+"""Compiled (numba) loops for the procedural textures: value noise, and the fresco walls' paint.
 
-The numpy version (``scene._vnoise_numpy``) makes a dozen full-length temporaries per octave; at 1-2 M
-points a photo it is bound by memory traffic and took a sixth of a photo's render time. These loops do
-the same float32 and uint32 arithmetic in the same order, so they give the same bits (tested against the
-numpy version). Compiled on first use (about a second), in the parent before the simulator forks.
+The numpy versions (``scene._vnoise_numpy``, ``scene._fresco_paint_numpy``) make dozens of full-length
+temporaries; at 1-2 M points a photo they are bound by memory traffic (the fresco alone took a quarter
+of a photo's render time). These loops do the same float32 / float64 and uint32 arithmetic in the same
+order, so they give the same bits (tested against the numpy versions). Compiled on first use (a few
+seconds), in the parent before the simulator forks.
 """
 
 import numba
@@ -33,27 +34,116 @@ def _corner(hx, ry):
     return np.float32(h) * np.float32(2.0**-32)
 
 
+@numba.njit(inline="always")
+def _vnoise_at(x, y, c, s, ox, oy, salt):
+    """Value noise at (x, y) in lattice units after rotation (c, s) and shift (ox, oy); float32."""
+    gx = c * x - s * y + ox
+    gy = s * x + c * y + oy
+    fx = np.floor(gx)
+    fy = np.floor(gy)
+    tx = np.float32(gx - fx)
+    ty = np.float32(gy - fy)
+    bx = (np.uint64(np.int64(fx)) & _M32) * _P1 & _M32
+    hx0 = _mix(bx ^ salt)
+    hx1 = _mix(((bx + _P1) & _M32) ^ salt)
+    ry0 = (np.uint64(np.int64(fy)) & _M32) * _P2 & _M32
+    ry1 = (ry0 + _P2) & _M32
+    v00, v10 = _corner(hx0, ry0), _corner(hx1, ry0)
+    v01, v11 = _corner(hx0, ry1), _corner(hx1, ry1)
+    sx = tx * tx * (np.float32(3) - np.float32(2) * tx)
+    sy = ty * ty * (np.float32(3) - np.float32(2) * ty)
+    a0 = v00 + sx * (v10 - v00)
+    a1 = v01 + sx * (v11 - v01)
+    return a0 + sy * (a1 - a0)
+
+
 @numba.njit(boundscheck=False, nogil=True)
 def vnoise_add(x, y, c, s, ox, oy, salt, weight, out):
     """out += weight * value noise at (x, y) in lattice units after rotation (c, s) and shift (ox, oy);
     c, s, ox, oy have the dtype of x and y (as numpy's weak Python scalars), the rest is float32."""
     salt = np.uint64(salt)
     for i in range(x.size):
-        gx = c * x[i] - s * y[i] + ox
-        gy = s * x[i] + c * y[i] + oy
-        fx = np.floor(gx)
-        fy = np.floor(gy)
-        tx = np.float32(gx - fx)
-        ty = np.float32(gy - fy)
-        bx = (np.uint64(np.int64(fx)) & _M32) * _P1 & _M32
-        hx0 = _mix(bx ^ salt)
-        hx1 = _mix(((bx + _P1) & _M32) ^ salt)
-        ry0 = (np.uint64(np.int64(fy)) & _M32) * _P2 & _M32
-        ry1 = (ry0 + _P2) & _M32
-        v00, v10 = _corner(hx0, ry0), _corner(hx1, ry0)
-        v01, v11 = _corner(hx0, ry1), _corner(hx1, ry1)
-        sx = tx * tx * (np.float32(3) - np.float32(2) * tx)
-        sy = ty * ty * (np.float32(3) - np.float32(2) * ty)
-        a0 = v00 + sx * (v10 - v00)
-        a1 = v01 + sx * (v11 - v01)
-        out[i] += weight * (a0 + sy * (a1 - a0))
+        out[i] += weight * _vnoise_at(x[i], y[i], c, s, ox, oy, salt)
+
+
+@numba.njit(inline="always")
+def _hash(ix, iy, salt):
+    """scene._hash of two int64 lattice coordinates (they wrap to uint32) and a uint64 salt."""
+    h = _mix(((np.uint64(ix) & _M32) * _P1 & _M32) ^ salt)
+    return _mix(h ^ ((np.uint64(iy) & _M32) * _P2 & _M32))
+
+
+@numba.njit(inline="always")
+def _unit(h):
+    """uint32 (held in uint64) -> float32 in [0, 1), as scene._unit."""
+    return np.float32(h >> np.uint64(8)) * np.float32(2.0**-24)
+
+
+@numba.njit(boundscheck=False, nogil=True)
+def fresco_paint(u, z, key, mottle, own_height, salt, palette, rgb):
+    """The fresco walls' paint before the lime's shading, as scene._fresco_paint_numpy (which documents it):
+    ``rgb`` (n, 3) float32 is written. u, z: float32 wall coordinates (z above the room's floor); key: int64
+    wall-face keys; mottle: the lime's float32 noise (vectorised passes of vnoise_add, which this scalar loop
+    is not); own_height: float32 room height per owner (key // 8 - 1). Constants and float types follow the
+    numpy version's promotions exactly."""
+    f32 = np.float32
+    salt = np.uint64(salt)
+    s_off, s_pan, s_ros = salt, salt ^ np.uint64(0x1234), salt ^ np.uint64(0x7777)
+    panel = f32(2.2)
+    # What is constant on a wall face, a panel or a rosette cell is computed when the point's face, panel
+    # or cell differs from the previous point's: a photo's points come in image order, so that is rare.
+    lc, zc, a, b = np.empty(2, f32), np.empty(2, f32), np.empty(2, f32), np.empty(2, f32)
+    ring, paint = np.empty(2, np.bool_), np.empty(2, np.int64)
+    face, off = np.int64(-1), f32(0.0)
+    pan_k, pan_face, hk, ztop = np.int64(0), np.int64(-1), np.uint64(0), f32(0.0)
+    cell_k, cell_face, rc, radius, ros_c = np.int64(0), np.int64(-1), 0.0, f32(0.0), np.int64(0)
+    for i in range(u.size):
+        ui, zi, ki = u[i], z[i], key[i]
+        # the panel along the wall face (float32), the point's place in it (float64: float32 - int64)
+        if ki != face:
+            face, off = ki, _unit(_hash(ki, 1, s_off)) * panel
+        gu = (ui + off) / panel
+        k = np.int64(np.floor(gu))
+        lu = (np.float64(gu) - np.float64(k)) * 2.2
+        if k != pan_k or ki != pan_face:
+            pan_k, pan_face = k, ki
+            hk = _hash(k, ki, s_pan)
+            ztop = max(own_height[ki // 8 - 1] - f32(0.5), f32(1.6))
+            for j in range(2):
+                h1 = _hash(k * 2 + j, ki, salt ^ np.uint64(0x9E37 + j))
+                h2 = _mix(h1 ^ np.uint64(0x5BD1E995))
+                h3 = _mix(h2 ^ np.uint64(0x27D4EB2F))
+                lc[j] = f32(0.4) + _unit(h1) * f32(1.4)
+                zc[j] = f32(1.2) + _unit(h2) * max(ztop - f32(1.5), f32(0.1))
+                a[j] = f32(0.08) + f32(0.3) * _unit(h3)
+                b[j] = f32(0.08) + f32(0.3) * _unit(_mix(h3 ^ np.uint64(0x165667B1)))
+                ring[j] = (h3 & np.uint64(1)) != 0
+                paint[j] = np.int64((h3 >> np.uint64(4)) % np.uint64(6))
+        c = np.int64(hk & np.uint64(3))
+        for j in range(2):  # the panel's two figures: ellipses, filled or rings
+            du = (lu - np.float64(lc[j])) / np.float64(a[j])
+            dz = (zi - zc[j]) / b[j]
+            e = du * du + np.float64(dz * dz)
+            if e < 1.0 and (e > 0.55 or not ring[j]):
+                c = paint[j]
+        inset = min(min(lu, 2.2 - lu), np.float64(min(zi - f32(0.9), ztop - zi)))
+        if inset > 0.06 and inset < 0.095:
+            c = 5 if (hk >> np.uint64(8)) & np.uint64(1) else 4
+        if inset <= 0.03:
+            c = 4
+        if zi > ztop:  # frieze: an ochre band with rosettes
+            c = 1
+            cell = np.int64(np.floor(ui / f32(0.4)))
+            if cell != cell_k or ki != cell_face:
+                cell_k, cell_face = cell, ki
+                hr = _hash(cell, ki, s_ros)
+                rc = (np.float64(cell) + 0.5) * 0.4 + np.float64((_unit(hr) - f32(0.5)) * f32(0.2))
+                radius = f32(0.05) + f32(0.1) * _unit(_mix(hr ^ np.uint64(99)))
+                ros_c = np.int64((hr >> np.uint64(3)) % np.uint64(5))
+            if np.hypot(np.float64(ui) - rc, np.float64(zi - (ztop + f32(0.25)))) < np.float64(radius):
+                c = ros_c
+        if zi < f32(0.9):  # dado: marbled dark red
+            w = f32(0.5) + mottle[i]
+            rgb[i, 0], rgb[i, 1], rgb[i, 2] = f32(110.0) * w, f32(34.0) * w, f32(30.0) * w
+        else:
+            rgb[i, 0], rgb[i, 1], rgb[i, 2] = palette[c, 0], palette[c, 1], palette[c, 2]

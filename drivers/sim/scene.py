@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 import numbers
 import zlib
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -292,8 +293,10 @@ def _vnoise_add(x, y, scale: float, salt: int, weight, out) -> None:
 
 
 def compile_texture_loops() -> None:
-    """Compile the texture loops now (numba, about 1.5 s) rather than in each worker process on first use."""
+    """Compile the texture loops now (numba, a few seconds) rather than in each worker process on first use."""
     _vnoise(np.zeros(1, np.float32), np.zeros(1, np.float32), 1.0, 0)
+    one = np.zeros(1, np.float32)
+    _fresco_paint(SimpleNamespace(_own_height=np.full(1, 3.0, np.float32)), one, one, np.full(1, 8, np.int64), 0)
 
 
 def _vnoise_numpy(x, y, scale: float, salt: int) -> np.ndarray:
@@ -1625,6 +1628,9 @@ def _fresco_panels(sc, k, key, salt):
     return pan
 
 
+FRESCO_MOTTLE = ((0.05, 0.15, 0.5), (0.4, 0.35, 0.25), 2.0)  # the lime's noise: scales (m), weights, contrast
+
+
 def _mat_fresco(sc, p, n, own):
     salt = _salt(sc.seed, "fresco")
     u, z, ax = _uv(p, n)
@@ -1632,6 +1638,32 @@ def _mat_fresco(sc, p, n, own):
     # one key per wall face: owner room, axis and side, so that opposite walls differ
     side = np.take_along_axis(n, ax[:, None], 1)[:, 0] > 0
     key = (own.astype(np.int64) + 1) * 8 + ax * 2 + side
+    rgb, mottle = _fresco_paint(sc, u, z, key, salt)
+    # reflectance 0.3-0.7 from the paint's lightness and the mottle
+    lum = (rgb @ np.float32([0.3, 0.59, 0.11])) / np.float32(255)
+    refl = np.float32(0.3) + np.float32(0.4) * np.clip(0.55 * lum + 0.45 * mottle + 0.1, 0, 1)
+    rgb *= (np.float32(0.85) + np.float32(0.3) * mottle)[:, None]
+    return refl, rgb
+
+
+def _fresco_paint(sc, u, z, key, salt):
+    """The paint (rgb float32 before the lime's shading) and the lime's mottle in [0, 1] at wall points
+    (u along the wall, z above the room's floor, float32; key: the wall face): the compiled loop
+    kernels.fresco_paint, which gives the bits of _fresco_paint_numpy."""
+    from drivers.sim.kernels import fresco_paint
+
+    scales, weights, contrast = FRESCO_MOTTLE
+    mottle = _fbm(u, z, scales, weights, salt ^ 0x2222, contrast=contrast)
+    rgb = np.empty((len(u), 3), np.float32)
+    fresco_paint(np.ascontiguousarray(u, np.float32), np.ascontiguousarray(z, np.float32), np.ascontiguousarray(key, np.int64),
+                 mottle, sc._own_height, salt, _FRESCO_RGB, rgb)  # fmt: skip
+    return rgb, mottle
+
+
+def _fresco_paint_numpy(sc, u, z, key, salt):
+    """The numpy reference of _fresco_paint (same bits; the specification of the paint): panels 2.2 m wide
+    with a base colour, two figures (ellipses, filled or rings), a frame and a dark rule between panels;
+    a marbled dado below 0.9 m, an ochre frieze with rosettes under the ceiling."""
     off = _on_lattice(lambda kk, one: _rand2(kk, one, salt), key, 1) * FRESCO_PANEL_M
     gu = (u + off) / FRESCO_PANEL_M
     k = np.floor(gu).astype(np.int64)
@@ -1664,7 +1696,8 @@ def _mat_fresco(sc, p, n, own):
     rgb[border] = _FRESCO_RGB[at("border", border)]
     rgb[inset <= 0.03] = _FRESCO_RGB[4]
     # one 5-50 cm mottle field (weathered lime) serves the dado's marbling and the reflectance
-    mottle = _fbm(u, z, (0.05, 0.15, 0.5), (0.4, 0.35, 0.25), salt ^ 0x2222, contrast=2.0)
+    scales, weights, contrast = FRESCO_MOTTLE
+    mottle = _fbm(u, z, scales, weights, salt ^ 0x2222, contrast=contrast)
     # dado: marbled dark red; frieze: ochre band with rosettes
     vein = mottle
     dado = z < 0.9
@@ -1678,11 +1711,7 @@ def _mat_fresco(sc, p, n, own):
     ros = np.hypot(uf - rc, z[frieze] - rz) < 0.05 + 0.1 * _unit(_mix(hr ^ _U(99)))
     rgb[frieze] = _FRESCO_RGB[1]
     rgb[frieze[ros]] = _FRESCO_RGB[((hr[ros] >> _U(3)) % _U(5)).astype(np.int64)]
-    # reflectance 0.3-0.7 from the paint's lightness and the mottle
-    lum = (rgb @ np.float32([0.3, 0.59, 0.11])) / np.float32(255)
-    refl = np.float32(0.3) + np.float32(0.4) * np.clip(0.55 * lum + 0.45 * mottle + 0.1, 0, 1)
-    rgb *= (np.float32(0.85) + np.float32(0.3) * mottle)[:, None]
-    return refl, rgb
+    return rgb, mottle
 
 
 def _mat_stone(sc, p, n, own):

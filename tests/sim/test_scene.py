@@ -531,3 +531,36 @@ def test_compiled_value_noise_gives_the_numpy_bits(dtype):
     total = np.zeros(len(dense[0]), np.float32)
     S._vnoise_add(dense[0], dense[1], 0.15, 99, np.float32(0.35), total)
     assert np.array_equal(total, np.float32(0.35) * S._vnoise_numpy(dense[0], dense[1], 0.15, 99))
+
+
+def test_compiled_fresco_paint_gives_the_numpy_bits(two_rooms):
+    """The fresco walls are painted by a compiled loop (kernels.fresco_paint) that keeps what is constant on
+    a panel from the previous point; it must give the bits of the numpy version, for points in image order
+    (runs of one panel), shuffled (a new panel at nearly every point) and few (no lattice tables)."""
+    from drivers.sim import scene as S
+
+    scene = two_rooms
+    # a 400 x 300 "photo" from room A's middle, looking at its -y wall: rows of points along the wall
+    az, el = np.meshgrid(np.radians(np.linspace(-170, -10, 400)), np.radians(np.linspace(55, -35, 300)))
+    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
+    hits = scene.cast(np.array([[3.0, 2.0, 1.3]]), dirs)
+    on = np.flatnonzero(scene.material[np.maximum(hits.prim, 0)] == MAT["fresco"])
+    on = on[hits.prim[on] >= 0]
+    p, prim = hits.point[on].astype(np.float32), hits.prim[on]
+    n, own = scene._normals32[prim], scene.owner[prim]
+    u, z, ax = S._uv(p, n)
+    z = z - scene._own_floor[own]
+    side = np.take_along_axis(n, ax[:, None], 1)[:, 0] > 0
+    key = (own.astype(np.int64) + 1) * 8 + ax * 2 + side
+    salt = S._salt(scene.seed, "fresco")
+    shuffle = np.random.default_rng(2).permutation(len(u))
+    for sel in (slice(None), shuffle, shuffle[:500]):
+        rgb, mottle = S._fresco_paint(scene, u[sel], z[sel], key[sel], salt)
+        ref_rgb, ref_mottle = S._fresco_paint_numpy(scene, u[sel], z[sel], key[sel], salt)
+        assert rgb.dtype == ref_rgb.dtype == np.float32 and np.array_equal(rgb, ref_rgb)
+        assert np.array_equal(mottle, ref_mottle)
+    # every part of the paint was exercised: the dado, the frieze, and the palette's colours on the panels
+    assert (z < 0.9).sum() > 1000 and (z > 2.5).sum() > 1000
+    rgb, _ = S._fresco_paint(scene, u, z, key, salt)
+    panel = (z > 1.0) & (z < 2.4)
+    assert len(np.unique(rgb[panel], axis=0)) >= 5
