@@ -3,12 +3,37 @@
 The numpy versions (``scene._vnoise_numpy``, ``scene._fresco_paint_numpy``) make dozens of full-length
 temporaries; at 1-2 M points a photo they are bound by memory traffic (the fresco alone took a quarter
 of a photo's render time). These loops do the same float32 / float64 and uint32 arithmetic in the same
-order, so they give the same bits (tested against the numpy versions). Compiled on first use (a few
-seconds), in the parent before the simulator forks.
+order, so they give the same bits (tested against the numpy versions). Compiled on first use (about
+4 s), in the parent before the simulator forks, and cached on disk (numba's cache, invalidated when this
+file changes) in the user's cache folder: later runs load them in a fraction of a second.
 """
+
+import os
+import tempfile
+from pathlib import Path
 
 import numba
 import numpy as np
+
+
+def _cache_dir() -> str:
+    """$NUMBA_CACHE_DIR if set, else $XDG_CACHE_HOME/scanflow/numba (~/.cache by default), else a temporary
+    folder: never the source tree, which may be read-only (a container) and is not the place for binaries."""
+    if numba.config.CACHE_DIR:
+        return numba.config.CACHE_DIR
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    for folder in (base / "scanflow" / "numba", Path(tempfile.gettempdir()) / f"scanflow-numba-{os.getuid()}"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            if os.access(folder, os.W_OK):
+                return str(folder)
+        except OSError:
+            continue
+    return ""  # nowhere to write: compiled in each run, not cached
+
+
+numba.config.CACHE_DIR = _cache_dir()
+_CACHE = bool(numba.config.CACHE_DIR)
 
 _M32 = np.uint64(0xFFFFFFFF)  # numba widens uint32 products to 64 bits: mask back to uint32 wrap-around
 _P1, _P2 = np.uint64(0x9E3779B1), np.uint64(0x85EBCA77)
@@ -57,7 +82,7 @@ def _vnoise_at(x, y, c, s, ox, oy, salt):
     return a0 + sy * (a1 - a0)
 
 
-@numba.njit(boundscheck=False, nogil=True)
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
 def vnoise_add(x, y, c, s, ox, oy, salt, weight, out):
     """out += weight * value noise at (x, y) in lattice units after rotation (c, s) and shift (ox, oy);
     c, s, ox, oy have the dtype of x and y (as numpy's weak Python scalars), the rest is float32."""
@@ -66,20 +91,20 @@ def vnoise_add(x, y, c, s, ox, oy, salt, weight, out):
         out[i] += weight * _vnoise_at(x[i], y[i], c, s, ox, oy, salt)
 
 
-@numba.njit(inline="always")
+@numba.njit
 def _hash(ix, iy, salt):
     """scene._hash of two int64 lattice coordinates (they wrap to uint32) and a uint64 salt."""
     h = _mix(((np.uint64(ix) & _M32) * _P1 & _M32) ^ salt)
     return _mix(h ^ ((np.uint64(iy) & _M32) * _P2 & _M32))
 
 
-@numba.njit(inline="always")
+@numba.njit
 def _unit(h):
     """uint32 (held in uint64) -> float32 in [0, 1), as scene._unit."""
     return np.float32(h >> np.uint64(8)) * np.float32(2.0**-24)
 
 
-@numba.njit(boundscheck=False, nogil=True)
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
 def fresco_paint(u, z, key, mottle, own_height, salt, palette, rgb):
     """The fresco walls' paint before the lime's shading, as scene._fresco_paint_numpy (which documents it):
     ``rgb`` (n, 3) float32 is written. u, z: float32 wall coordinates (z above the room's floor); key: int64

@@ -294,7 +294,8 @@ def _vnoise_add(x, y, scale: float, salt: int, weight, out) -> None:
 
 def compile_texture_loops() -> None:
     """Compile the texture loops now (numba, a few seconds) rather than in each worker process on first use."""
-    _vnoise(np.zeros(1, np.float32), np.zeros(1, np.float32), 1.0, 0)
+    for dtype in (np.float32, np.float64):  # wall coordinates are float32; the mosaic's tessera centres float64
+        _vnoise(np.zeros(1, dtype), np.zeros(1, dtype), 1.0, 0)
     one = np.zeros(1, np.float32)
     _fresco_paint(SimpleNamespace(_own_height=np.full(1, 3.0, np.float32)), one, one, np.full(1, 8, np.int64), 0)
 
