@@ -172,3 +172,29 @@ def fresco_paint(u, z, key, mottle, own_height, salt, palette, rgb):
             rgb[i, 0], rgb[i, 1], rgb[i, 2] = f32(110.0) * w, f32(34.0) * w, f32(30.0) * w
         else:
             rgb[i, 0], rgb[i, 1], rgb[i, 2] = palette[c, 0], palette[c, 1], palette[c, 2]
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE, error_model="numpy")
+def refine_hits(t_hit, prim_hit, origins, dirs, normals, plane, t, prim, normal):
+    """Embree's float32 hits to scene.Hits, as Scene._refine_numpy (which documents it): ``t`` float64
+    ranges recomputed on the hit triangle's plane, ``prim`` int64 (-1 on a miss), ``normal`` facing the
+    origin (0 on a miss). origins: (1, 3) for one origin of every ray, else (n, 3)."""
+    one = origins.shape[0] == 1
+    for i in range(dirs.shape[0]):
+        ti = np.float64(t_hit[i])
+        if not np.isfinite(ti):
+            t[i], prim[i] = np.inf, -1
+            normal[i, 0], normal[i, 1], normal[i, 2] = 0.0, 0.0, 0.0
+            continue
+        p = np.int64(prim_hit[i])
+        o = 0 if one else i
+        n0, n1, n2 = normals[p, 0], normals[p, 1], normals[p, 2]
+        # dot products summed as (x0 y0 + x2 y2) + x1 y1, as scene._dot3 (and as np.einsum on contiguous rows)
+        den = (n0 * dirs[i, 0] + n2 * dirs[i, 2]) + n1 * dirs[i, 1]
+        tr = (plane[p] - ((n0 * origins[o, 0] + n2 * origins[o, 2]) + n1 * origins[o, 1])) / den
+        # grazing rays (and any disagreement with Embree) keep Embree's float32 range
+        t[i] = tr if (abs(den) > 1e-7) and (abs(tr - ti) < 1e-3 + 1e-4 * ti) else ti
+        prim[i] = p
+        if den > 0:
+            n0, n1, n2 = -n0, -n1, -n2
+        normal[i, 0], normal[i, 1], normal[i, 2] = n0, n1, n2

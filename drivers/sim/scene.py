@@ -263,6 +263,21 @@ def _on_lattice(f, a, b):
     return f(ga.ravel(), gb.ravel()).take(index)
 
 
+def _dot3(a, b) -> np.ndarray:
+    """Row-wise dot products of (n, 3) arrays, summed as (a0 b0 + a2 b2) + a1 b1 like the compiled loops
+    (np.einsum sums in that order or in index order, depending on the operands' memory strides)."""
+    out = a[:, 0] * b[:, 0]
+    out += a[:, 2] * b[:, 2]
+    out += a[:, 1] * b[:, 1]
+    return out
+
+
+def _c_writable(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous writable array (a copy only when it is not one): the compiled loops are
+    compiled for that one layout, before the simulator forks."""
+    return a if a.flags.c_contiguous and a.flags.writeable else np.array(a, order="C")
+
+
 def _vnoise_params(scale: float, salt: int):
     """Rotation (c, s) over the lattice spacing and shift (ox, oy) of one octave: per salt, so that octaves
     do not share lattice lines (which would show up as axis-aligned structure)."""
@@ -599,19 +614,34 @@ class Scene:
         rays[:, 3:] = d
         ans = self._raycaster().cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=RAY_THREADS)
         del rays
+        return self._refine(ans["t_hit"].numpy(), ans["primitive_ids"].numpy(), o, d)
+
+    def _refine(self, t_hit, prim_hit, o, d) -> Hits:
+        """Embree's float32 ranges recomputed in float64 on the hit triangle's plane (compiled loop
+        kernels.refine_hits, the bits of _refine_numpy)."""
+        from drivers.sim.kernels import refine_hits
+
+        n = len(d)
+        t, prim, normal = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
+        one = o[:1] if o.strides[0] == 0 else o  # one origin for every ray: passed once
+        refine_hits(t_hit, prim_hit, _c_writable(one), _c_writable(d), self.normals, self._plane, t, prim, normal)
+        return Hits(t, prim, normal, rays=(o, d))
+
+    def _refine_numpy(self, t_hit, prim_hit, o, d) -> Hits:
+        """The numpy reference of _refine: n . x = plane on the hit triangle gives t = (plane - n . o) / (n . d);
+        grazing rays (|n . d| <= 1e-7) and any disagreement with Embree (> 1 mm + 1e-4 t) keep Embree's
+        float32 range. Normals are turned to face the origin."""
         # Full-length arrays and in-place operations throughout: at 1M rays the cost is memory traffic.
-        t = ans["t_hit"].numpy().astype(np.float64)
+        t = t_hit.astype(np.float64)
         miss = ~np.isfinite(t)
-        prim = ans["primitive_ids"].numpy().astype(np.int64)
+        prim = prim_hit.astype(np.int64)
         prim[miss] = -1
-        del ans
         normal = np.take(self.normals, prim, axis=0, mode="wrap")  # -1 wraps; fixed below
-        den = np.einsum("ij,ij->i", normal, d)
+        den = _dot3(normal, d)
         with np.errstate(divide="ignore", invalid="ignore"):
             tr = np.take(self._plane, prim, mode="wrap")
-            tr -= np.einsum("ij,ij->i", normal, o)
+            tr -= _dot3(normal, o)
             tr /= den
-            # grazing rays (and any disagreement with Embree) keep Embree's float32 range
             ok = (np.abs(den) > 1e-7) & (np.abs(tr - t) < 1e-3 + 1e-4 * t)
         np.copyto(t, tr, where=ok)
         np.negative(normal, out=normal, where=(den > 0)[:, None])  # face the origin (exact, as * -1)

@@ -564,3 +564,37 @@ def test_compiled_fresco_paint_gives_the_numpy_bits(two_rooms):
     rgb, _ = S._fresco_paint(scene, u, z, key, salt)
     panel = (z > 1.0) & (z < 2.4)
     assert len(np.unique(rgb[panel], axis=0)) >= 5
+
+
+def test_compiled_hit_refinement_gives_the_numpy_bits(two_rooms):
+    """Embree's float32 hits are refined to float64 ranges by a compiled loop (kernels.refine_hits); it must
+    give the bits of the numpy version (Scene._refine_numpy): one origin (a strided column of a pose, as the
+    scanner passes it) or one per ray, a board tilted both ways (normals with three non-zero components,
+    where the order of a dot product's sum shows), misses and grazing rays included."""
+    import open3d as o3d
+
+    T = np.eye(4)
+    T[:3, :3] = se3.from_axis_angle(unit([0.3, -0.5, 0.8]), 2.2)[:3, :3]
+    T[:3, 3] = [3.5, 2.2, 1.3]
+    board = {"type": "chessboard", "T_site_board": T.tolist(), "cols": 9, "rows": 6, "square_m": 0.08}
+    scene = two_rooms.with_objects([board], seed=5)
+    rng = np.random.default_rng(4)
+    d = random_dirs(200_000, seed=4)
+    d[:2000, 2] = rng.uniform(-1e-6, 1e-6, 2000)  # grazing the floor and ceiling planes
+    d = unit(d)
+    pose = np.eye(4)
+    pose[:3, 3] = [3.0, 2.0, 1.2]
+    per_ray = np.column_stack([rng.uniform(0.2, 9.8, len(d)), rng.uniform(0.2, 3.8, len(d)), rng.uniform(0.1, 2.9, len(d))])
+    per_ray[:5000] = (-5.0, 2.0, 1.0)  # outside the rooms: the rays with d_x < 0 leave the scene
+    for o in (np.broadcast_to(pose[:3, 3], d.shape), per_ray):
+        rays = np.empty((len(d), 6), np.float32)
+        rays[:, :3], rays[:, 3:] = o, d
+        ans = scene._raycaster().cast_rays(o3d.core.Tensor.from_numpy(rays))
+        t_hit, prim_hit = ans["t_hit"].numpy(), ans["primitive_ids"].numpy()
+        got, ref = scene._refine(t_hit, prim_hit, o, d), scene._refine_numpy(t_hit, prim_hit, o, d)
+        assert np.array_equal(got.t, ref.t) and np.array_equal(got.prim, ref.prim) and np.array_equal(got.normal, ref.normal)
+        assert (np.abs(got.normal) > 0.05).all(axis=1).sum() > 200  # on the tilted board
+        if o is per_ray:
+            assert (got.prim < 0).sum() > 1000 and np.isinf(got.t[got.prim < 0]).all() and not got.normal[got.prim < 0].any()
+        hit = got.prim >= 0
+        assert (got.t[hit] != t_hit[hit]).mean() > 0.5  # the ranges were refined, not Embree's copied
