@@ -126,8 +126,11 @@ def _shade(scene, origin, dirs, ambient, sky_rgb, block) -> None:
     # Indoors nearly every ray hits: skip the gather/scatter copies then.
     sel = slice(None) if hit.all() else np.flatnonzero(hit)
     if hit.any():
+        from drivers.sim.kernels import points_along
+
         d = dirs[sel]
-        points = origin + d * t_hit[sel, None]
+        points = np.empty((len(d), 3), np.float32)  # what surface() works in, in one pass
+        points_along(np.array(origin, np.float64), np.ascontiguousarray(d), np.ascontiguousarray(t_hit[sel]), points)
         _, rgb = scene.surface(points, np.asarray(hits.prim)[sel])
         cos = np.abs(np.einsum("ij,ij->i", np.asarray(hits.normal)[sel], d))
         block[sel] = rgb * (ambient + (1.0 - ambient) * cos.astype(np.float32))[:, None]

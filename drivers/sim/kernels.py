@@ -198,3 +198,48 @@ def refine_hits(t_hit, prim_hit, origins, dirs, normals, plane, t, prim, normal)
         if den > 0:
             n0, n1, n2 = -n0, -n1, -n2
         normal[i, 0], normal[i, 1], normal[i, 2] = n0, n1, n2
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def points_along(origin, dirs, t, out):
+    """out (n, 3) float32 = origin + dirs * t, computed in float64 as numpy would (dirs * t, then + origin)."""
+    for i in range(dirs.shape[0]):
+        for j in range(3):
+            out[i, j] = np.float32(origin[j] + dirs[i, j] * t[i])
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def group_by_material(prim, material, counts, order):
+    """A stable counting sort of the points by their triangle's material (prim -1: left out): ``order``
+    (the points of material 0, then 1, ...; length the number of valid points) and ``counts`` per material
+    are written. The order np.argsort(kind="stable") gives."""
+    counts[:] = 0
+    for i in range(prim.size):
+        if prim[i] >= 0:
+            counts[material[prim[i]]] += 1
+    start = np.empty(counts.size, np.int64)
+    s = 0
+    for m in range(counts.size):
+        start[m] = s
+        s += counts[m]
+    for i in range(prim.size):
+        if prim[i] >= 0:
+            m = material[prim[i]]
+            order[start[m]] = i
+            start[m] += 1
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def gather_rows(src, index, out):
+    """out[k] = src[index[k]] for (n, c) arrays (np.take along axis 0, without its temporaries)."""
+    for k in range(index.size):
+        for j in range(src.shape[1]):
+            out[k, j] = src[index[k], j]
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def scatter_rows(src, index, out):
+    """out[index[k]] = src[k] for (n, c) arrays (fancy-index assignment, without its temporaries)."""
+    for k in range(index.size):
+        for j in range(src.shape[1]):
+            out[index[k], j] = src[k, j]

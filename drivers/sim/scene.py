@@ -313,6 +313,13 @@ def compile_texture_loops() -> None:
         _vnoise(np.zeros(1, dtype), np.zeros(1, dtype), 1.0, 0)
     one = np.zeros(1, np.float32)
     _fresco_paint(SimpleNamespace(_own_height=np.full(1, 3.0, np.float32)), one, one, np.full(1, 8, np.int64), 0)
+    from drivers.sim import kernels
+
+    rows32, rows8, index = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8), np.zeros(1, np.int64)
+    kernels.points_along(np.zeros(3), np.zeros((1, 3)), np.zeros(1), rows32)
+    kernels.group_by_material(index, np.zeros(1, np.int8), np.zeros(1, np.int64), index.copy())
+    kernels.gather_rows(rows32, index, rows32.copy())
+    kernels.scatter_rows(rows8, index, rows8.copy())
 
 
 def _vnoise_numpy(x, y, scale: float, salt: int) -> np.ndarray:
@@ -653,22 +660,24 @@ class Scene:
     def surface(self, points, prim):
         """Reflectance (float32 in [0, 1]) and colour (uint8 RGB) at points on triangles ``prim``;
         a pure function of (point, the triangle's material/owner/normal axis, seed). prim -1 -> 0, black."""
+        from drivers.sim.kernels import gather_rows, group_by_material, scatter_rows
+
         # float32 is plenty for textures (at 100 m from the origin: 8 um) and halves the memory traffic
-        p = np.asarray(points, np.float32).reshape(-1, 3)
-        prim = np.asarray(prim, np.int64).reshape(-1)
+        p = _c_writable(np.asarray(points, np.float32).reshape(-1, 3))
+        prim = _c_writable(np.asarray(prim, np.int64).reshape(-1))
         n = len(p)
         refl = np.zeros(n, np.float32)
         rgb = np.zeros((n, 3), np.uint8)
-        mat = np.full(n, -1, np.int8)
-        valid = prim >= 0
-        mat[valid] = self._material8[prim[valid]]
-        # group the points by material once (radix sort on int8), evaluate each group contiguously
-        order = np.argsort(mat, kind="stable")
-        counts = np.bincount(mat[valid], minlength=len(MATERIALS))
-        start = n - int(valid.sum())
-        order = order[start:]
-        ps, prs = np.take(p, order, axis=0), np.take(prim, order)
-        ns, own = np.take(self._normals32, prs, axis=0), np.take(self.owner, prs)
+        # group the points by material once (a counting sort: compiled loops, no temporaries), evaluate
+        # each group contiguously
+        counts = np.zeros(len(MATERIALS), np.int64)
+        order = np.empty(int(np.count_nonzero(prim >= 0)), np.int64)
+        group_by_material(prim, self._material8, counts, order)
+        ps, ns = np.empty((len(order), 3), np.float32), np.empty((len(order), 3), np.float32)
+        gather_rows(p, order, ps)
+        prs = prim[order]
+        gather_rows(self._normals32, prs, ns)
+        own = self.owner[prs]
         out_r = np.empty(len(ps), np.float32)
         out_c = np.empty((len(ps), 3), np.uint8)
         pos = 0
@@ -681,7 +690,7 @@ class Scene:
             out_r[sl] = np.clip(r, 0.0, MARKER_REFLECTANCE if MATERIALS[m] == "marker" else MAX_REFLECTANCE)
             out_c[sl] = np.clip(c + 0.5, 0, 255)  # rounds; the assignment casts to uint8
         refl[order] = out_r
-        rgb[order] = out_c
+        scatter_rows(out_c, order, rgb)
         return refl, rgb
 
     # -- free space ---------------------------------------------------------------------------------

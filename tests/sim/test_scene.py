@@ -598,3 +598,29 @@ def test_compiled_hit_refinement_gives_the_numpy_bits(two_rooms):
             assert (got.prim < 0).sum() > 1000 and np.isinf(got.t[got.prim < 0]).all() and not got.normal[got.prim < 0].any()
         hit = got.prim >= 0
         assert (got.t[hit] != t_hit[hit]).mean() > 0.5  # the ranges were refined, not Embree's copied
+
+
+def test_compiled_grouping_and_ray_points_give_the_numpy_results():
+    """Scene.surface groups points by material with a compiled counting sort (kernels.group_by_material):
+    the order of a stable argsort, misses left out; camera._shade forms the hit points with
+    kernels.points_along: the bits of numpy's (origin + d t) in float64, then float32."""
+    from drivers.sim import kernels
+
+    rng = np.random.default_rng(8)
+    material = rng.integers(0, 9, 500).astype(np.int8)
+    prim = rng.integers(-1, 500, 100_000)
+    counts, order = np.zeros(9, np.int64), np.empty(int((prim >= 0).sum()), np.int64)
+    kernels.group_by_material(prim, material, counts, order)
+    mat = np.where(prim >= 0, material[np.maximum(prim, 0)], -1).astype(np.int8)
+    ref = np.argsort(mat, kind="stable")[int((prim < 0).sum()) :]
+    assert np.array_equal(order, ref) and np.array_equal(counts, np.bincount(mat[prim >= 0], minlength=9))
+    rows = rng.normal(size=(1000, 3)).astype(np.float32)
+    gathered, back = np.empty_like(rows[:500]), np.zeros_like(rows)
+    index = rng.permutation(1000)[:500]
+    kernels.gather_rows(rows, index, gathered)
+    kernels.scatter_rows(gathered, index, back)
+    assert np.array_equal(gathered, rows[index]) and np.array_equal(back[index], rows[index]) and not back[np.setdiff1d(np.arange(1000), index)].any()
+    origin, d, t = np.array([3.1, -2.7, 1.33]), random_dirs(100_000, seed=9), rng.uniform(0.1, 90.0, 100_000)
+    points = np.empty((len(d), 3), np.float32)
+    kernels.points_along(origin, d, t, points)
+    assert np.array_equal(points, (origin + d * t[:, None]).astype(np.float32))
