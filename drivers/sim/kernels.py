@@ -243,3 +243,95 @@ def scatter_rows(src, index, out):
     for k in range(index.size):
         for j in range(src.shape[1]):
             out[index[k], j] = src[k, j]
+
+
+@numba.njit(inline="always")
+def _tessera(xi, yi, salt_row, tessera):
+    """A floor point's tessera, as scene._mat_mosaic: its row and column, the row's shift (float32), the
+    point's place in the tessera (fx, fy: float64, as numpy's float32 - int64)."""
+    gy = yi / tessera
+    row = np.int64(np.floor(gy))
+    shift = _unit(_hash(row, 0, salt_row))
+    gx = xi / tessera + shift
+    col = np.int64(np.floor(gx))
+    return row, col, shift, np.float64(gx) - np.float64(col), np.float64(gy) - np.float64(row)
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def mosaic_centres(x, y, salt, cx, cy):
+    """The centre (float64) of each floor point's tessera, as scene._mat_mosaic (TESSERA_M = 0.025 m)."""
+    salt_row = np.uint64(salt) ^ np.uint64(0x51)
+    for i in range(x.size):
+        row, col, shift, _, _ = _tessera(x[i], y[i], salt_row, np.float32(0.025))
+        cx[i] = (np.float64(col) + 0.5 - np.float64(shift)) * 0.025
+        cy[i] = (np.float64(row) + 0.5) * 0.025
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def mosaic_paint(x, y, cx, cy, noise, own, salt, motifs, motif_start, cuts, class_refl, class_rgb, refl, rgb):
+    """The mosaic floors, as scene._mat_mosaic and scene._apply_motifs (which document them): ``refl``
+    (float32) and ``rgb`` ((n, 3) float32) are written. x, y: float32 floor points; cx, cy: their
+    tesserae's centres (mosaic_centres); noise: the fBm at the centres (float32); own: the owner room;
+    motifs: (m, 8) float64 rows (kind, then its parameters; scene._motif_table), those of owner k at
+    motif_start[k]:motif_start[k + 1], in the order numpy applies them."""
+    f32 = np.float32
+    salt = np.uint64(salt)
+    salt_row, salt_jitter = salt ^ np.uint64(0x51), salt ^ np.uint64(0xA5A5)
+    # Everything but the mortar joint is a function of the tessera (its centre, the point's room): kept from
+    # the previous point while that is the same tessera (a photo's points come in image order, ~10 a tessera).
+    last_row, last_col, last_own = np.int64(0), np.int64(0), np.int32(-2)
+    base, shade, cls = f32(0.0), f32(0.0), np.int64(0)
+    for i in range(x.size):
+        row, col, _, fx, fy = _tessera(x[i], y[i], salt_row, f32(0.025))
+        k = own[i]
+        if row != last_row or col != last_col or k != last_own:
+            last_row, last_col, last_own = row, col, k
+            cls = _tessera_class(row, col, k, cx[i], cy[i], noise[i], salt, motifs, motif_start, cuts)
+            jitter = _unit(_hash(col, row, salt_jitter))
+            base = class_refl[cls] + (jitter - f32(0.5)) * f32(0.06)
+            shade = f32(0.92) + f32(0.16) * jitter
+        if min(min(fx, 1 - fx), min(fy, 1 - fy)) < 0.06:  # ~1.5 mm mortar joints
+            refl[i] = f32(0.3)
+            rgb[i, 0], rgb[i, 1], rgb[i, 2] = f32(150.0), f32(140.0), f32(125.0)
+        else:
+            refl[i] = base
+            rgb[i, 0], rgb[i, 1], rgb[i, 2] = class_rgb[cls, 0] * shade, class_rgb[cls, 1] * shade, class_rgb[cls, 2] * shade
+
+
+@numba.njit(boundscheck=False, nogil=True)
+def _tessera_class(row, col, k, px, py, noise, salt, motifs, motif_start, cuts):
+    """The class (0 dark .. 4 bright) of the tessera (row, col) of owner k, centred at (px, py)."""
+    v = np.float32(0.35) * _unit(_hash(col, row, salt)) + np.float32(0.65) * noise
+    cls = 0
+    while cls < cuts.size and cuts[cls] < v:  # np.searchsorted(cuts, v), side "left"
+        cls += 1
+    if k < 0 or k + 1 >= motif_start.size:
+        return np.int64(cls)
+    for m in range(motif_start[k], motif_start[k + 1]):
+        kind = motifs[m, 0]
+        if kind == 0:  # ring: x0, y0, R, w, class
+            if abs(np.hypot(px - motifs[m, 1], py - motifs[m, 2]) - motifs[m, 3]) < motifs[m, 4] / 2:
+                cls = np.int64(motifs[m, 5])
+        elif kind == 1:  # disc: x0, y0, R, class (its centre brighter)
+            d = np.hypot(px - motifs[m, 1], py - motifs[m, 2])
+            if d < motifs[m, 3]:
+                c = np.int64(motifs[m, 4])
+                cls = 4 - c // 2 if d < 0.45 * motifs[m, 3] else c
+        elif kind == 2:  # frame: inset, width, class, room x0, x1, y0, y1
+            e = min(min(px - motifs[m, 4], motifs[m, 5] - px), min(py - motifs[m, 6], motifs[m, 7] - py))
+            if abs(e - motifs[m, 1]) < motifs[m, 2] / 2:
+                cls = np.int64(motifs[m, 3])
+        elif kind == 3:  # meander band: axis, q0, width, salt
+            along, across = (px, py) if motifs[m, 1] == 0 else (py, px)
+            q = (across - motifs[m, 2]) / motifs[m, 3] + 0.5
+            if q >= 0 and q < 1:
+                step = np.int64(np.floor(along / 0.1))
+                bit = (_hash(step, 0, np.uint64(np.int64(motifs[m, 4]))) & np.uint64(1)) != 0
+                black = (q < 0.12) or (q > 0.88) or ((q > 0.25) and (q < 0.75) and ((q > 0.5) != bit))
+                cls = 0 if black else 4
+        else:  # wave band: axis, q0, amplitude, wavelength, phase, chirp, width
+            along, across = (px, py) if motifs[m, 1] == 0 else (py, px)
+            arg = 2 * np.pi * along / motifs[m, 4] + motifs[m, 5] + motifs[m, 6] * along * along
+            if abs(across - (motifs[m, 2] + motifs[m, 3] * np.sin(arg))) < motifs[m, 7] / 2:
+                cls = 2
+    return np.int64(cls)

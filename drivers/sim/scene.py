@@ -320,6 +320,7 @@ def compile_texture_loops() -> None:
     kernels.group_by_material(index, np.zeros(1, np.int8), np.zeros(1, np.int64), index.copy())
     kernels.gather_rows(rows32, index, rows32.copy())
     kernels.scatter_rows(rows8, index, rows8.copy())
+    _mat_mosaic(SimpleNamespace(seed=0, _params=[]), np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32), np.zeros(1, np.int32))
 
 
 def _vnoise_numpy(x, y, scale: float, salt: int) -> np.ndarray:
@@ -1581,7 +1582,53 @@ def _mosaic_motifs(room, seed):
     return mot
 
 
+MOSAIC_NOISE = ((0.05, 0.1, 0.2, 0.4), (0.32, 0.22, 0.14, 0.09), 2.2)  # over tessera centres: scales (m), weights, contrast
+
+
 def _mat_mosaic(sc, p, n, own):
+    """The mosaic floors (compiled loops kernels.mosaic_centres and mosaic_paint; the bits of
+    _mat_mosaic_numpy, which documents them)."""
+    from drivers.sim.kernels import mosaic_centres, mosaic_paint
+
+    salt = _salt(sc.seed, "mosaic")
+    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    cx, cy = np.empty(len(x)), np.empty(len(x))
+    mosaic_centres(x, y, salt, cx, cy)
+    scales, weights, contrast = MOSAIC_NOISE
+    noise = _fbm(cx, cy, scales, weights, salt ^ 0x77, contrast=contrast)
+    motifs, motif_start = _motif_table(sc)
+    refl, rgb = np.empty(len(x), np.float32), np.empty((len(x), 3), np.float32)
+    mosaic_paint(x, y, cx, cy, noise, _c_writable(np.asarray(own, np.int32)), salt, motifs, motif_start,
+                 _TESSERA_CUTS, _TESSERA_REFL, _TESSERA_RGB, refl, rgb)  # fmt: skip
+    return refl, rgb
+
+
+def _motif_table(sc):
+    """The pavements' motifs as rows for kernels.mosaic_paint: (m, 8) float64 (kind 0 ring, 1 disc, 2 frame,
+    3 meander, 4 wave, then its parameters) and the rows of owner k at start[k]:start[k + 1], each owner's
+    in the order _apply_motifs applies them. Built once per scene."""
+    table = getattr(sc, "_motifs", None)
+    if table is None:
+        rows, start = [], [0]
+        for prm in sc._params:
+            mot = prm.get("motifs")
+            if mot is not None:
+                rows += [(0, x0, y0, R, w, c, 0, 0) for x0, y0, R, w, c in mot["rings"]]
+                rows += [(1, x0, y0, R, c, 0, 0, 0) for x0, y0, R, c in mot["discs"]]
+                if mot["frame"] is not None:
+                    d0, w, c = mot["frame"]
+                    rows.append((2, d0, w, c, prm["x"][0], prm["x"][1], prm["y"][0], prm["y"][1]))
+                rows += [(3, axis, q0, w, salt, 0, 0, 0) for axis, q0, w, salt in mot["meanders"]]
+                rows += [(4, *wave) for wave in mot["waves"]]
+            start.append(len(rows))
+        table = sc._motifs = (np.array(rows, np.float64).reshape(-1, 8), np.array(start, np.int64))
+    return table
+
+
+def _mat_mosaic_numpy(sc, p, n, own):
+    """The numpy reference of _mat_mosaic: 2.5 cm tesserae in rows with a random shift per row, five
+    classes from dark to bright (colour follows reflectance) drawn from a per-tessera value and an fBm over
+    the tessera centres, each room's motifs on top, 1.5 mm mortar joints."""
     salt = _salt(sc.seed, "mosaic")
     x, y = p[:, 0], p[:, 1]
     # tesserae in rows with a random shift per row, so grout lines do not form a periodic lattice
@@ -1595,7 +1642,8 @@ def _mat_mosaic(sc, p, n, own):
     cy = (row + 0.5) * TESSERA_M
     tess = _rand2(col, row, salt)
     jitter = _rand2(col, row, salt ^ 0xA5A5)
-    v = 0.35 * tess + 0.65 * _fbm(cx, cy, (0.05, 0.1, 0.2, 0.4), (0.32, 0.22, 0.14, 0.09), salt ^ 0x77, contrast=2.2)
+    scales, weights, contrast = MOSAIC_NOISE
+    v = 0.35 * tess + 0.65 * _fbm(cx, cy, scales, weights, salt ^ 0x77, contrast=contrast)
     cls = np.searchsorted(_TESSERA_CUTS, v).astype(np.int64)
     for k, prm in enumerate(sc._params):
         if "motifs" not in prm:

@@ -624,3 +624,24 @@ def test_compiled_grouping_and_ray_points_give_the_numpy_results():
     points = np.empty((len(d), 3), np.float32)
     kernels.points_along(origin, d, t, points)
     assert np.array_equal(points, (origin + d * t[:, None]).astype(np.float32))
+
+
+def test_compiled_mosaic_gives_the_numpy_bits():
+    """The mosaic floors are painted by compiled loops (kernels.mosaic_centres, mosaic_paint) that keep
+    a tessera's class from the previous point; they must give the bits of the numpy version over a room
+    with every kind of motif (rings, discs, a frame, meander and wave bands), in image order and shuffled."""
+    from drivers.sim import scene as S
+
+    room = {"id": "hall", "x": [0, 7], "y": [0, 5], "height_m": 3.0, "floor": "mosaic"}
+    seed = next(s for s in range(200) if all(build_scene({"rooms": [room]}, seed=s)._params[0]["motifs"][k] for k in ("rings", "discs", "frame", "meanders", "waves")))
+    scene = build_scene({"rooms": [room]}, seed=seed)
+    xs, ys = np.meshgrid(np.linspace(-0.2, 7.2, 900), np.linspace(-0.2, 5.2, 650))  # ~8 mm: 3 points a tessera
+    p = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)]).astype(np.float32)
+    n = np.tile(np.float32([0, 0, 1]), (len(p), 1))
+    own = np.zeros(len(p), np.int32)
+    shuffle = np.random.default_rng(1).permutation(len(p))
+    for sel in (slice(None), shuffle):
+        (refl, rgb), (ref_refl, ref_rgb) = S._mat_mosaic(scene, p[sel], n[sel], own[sel]), S._mat_mosaic_numpy(scene, p[sel], n[sel], own[sel])
+        assert refl.dtype == ref_refl.dtype == np.float32 and np.array_equal(refl, ref_refl) and np.array_equal(rgb, ref_rgb)
+    refl, _ = S._mat_mosaic(scene, p, n, own)
+    assert len(np.unique(np.round(refl, 2))) > 20 and (refl == np.float32(0.3)).mean() > 0.1  # tesserae and joints
