@@ -46,8 +46,9 @@ run: setup
 	$(BIN)/python -m scanflow.config config/sites/$(SITE).yaml
 	$(BIN)/snakemake --configfile config/sites/$(SITE).yaml $(ARGS)
 
+# The 25 slowest tests are listed at the end: the suite's time is watched (CI's 30-minute target).
 test: setup
-	$(BIN)/pytest
+	$(BIN)/pytest --durations=25
 
 lint: setup
 	$(BIN)/snakefmt --check Snakefile stages/rules
