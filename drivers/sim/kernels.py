@@ -1,11 +1,13 @@
-"""Compiled (numba) loops for the procedural textures: value noise, and the fresco walls' paint.
+"""Compiled (numba) loops of the simulator's hot path: the textures (value noise, the fresco walls' paint,
+the mosaic floors), the float64 refinement of Embree's hits, and the grouping of points by material.
 
-The numpy versions (``scene._vnoise_numpy``, ``scene._fresco_paint_numpy``) make dozens of full-length
-temporaries; at 1-2 M points a photo they are bound by memory traffic (the fresco alone took a quarter
-of a photo's render time). These loops do the same float32 / float64 and uint32 arithmetic in the same
-order, so they give the same bits (tested against the numpy versions). Compiled on first use (about
-4 s), in the parent before the simulator forks, and cached on disk (numba's cache, invalidated when this
-file changes) in the user's cache folder: later runs load them in a fraction of a second.
+The numpy versions (``scene._vnoise_numpy``, ``scene._fresco_paint_numpy``, ``scene._mat_mosaic_numpy``,
+``Scene._refine_numpy``) make dozens of full-length temporaries; at 1-2 M points a photo they are bound by
+memory traffic (the fresco alone took a quarter of a photo's render time). These loops do the same
+float32 / float64 and uint32 arithmetic in the same order, so they give the same bits (tested against
+the numpy versions). Compiled on first use (about 5 s), in the parent before the simulator forks, and
+cached on disk (numba's cache, invalidated when this file changes) in the user's cache folder: later
+runs load them in about a second.
 """
 
 import os
