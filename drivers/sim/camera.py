@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 
 from drivers import head_angles as head_angle_log
 from drivers.csv_log import write_log
+from drivers.sim import kernels
 from scanflow import se3
 from scanflow.camera import DEFAULT_DIST, MAX_SIDE_PX, SENSOR_MM, Camera, T_scan_camera_at  # noqa: F401  (re-exported)
 from scanflow.files import atomic_path
@@ -126,11 +127,9 @@ def _shade(scene, origin, dirs, ambient, sky_rgb, block) -> None:
     # Indoors nearly every ray hits: skip the gather/scatter copies then.
     sel = slice(None) if hit.all() else np.flatnonzero(hit)
     if hit.any():
-        from drivers.sim.kernels import points_along
-
         d = dirs[sel]
         points = np.empty((len(d), 3), np.float32)  # what surface() works in, in one pass
-        points_along(np.array(origin, np.float64), np.ascontiguousarray(d), np.ascontiguousarray(t_hit[sel]), points)
+        kernels.points_along(np.array(origin, np.float64), np.ascontiguousarray(d), np.ascontiguousarray(t_hit[sel]), points)
         _, rgb = scene.surface(points, np.asarray(hits.prim)[sel])
         cos = np.abs(np.einsum("ij,ij->i", np.asarray(hits.normal)[sel], d))
         block[sel] = rgb * (ambient + (1.0 - ambient) * cos.astype(np.float32))[:, None]

@@ -249,28 +249,28 @@ def scatter_rows(src, index, out):
 
 @numba.njit(inline="always")
 def _tessera(xi, yi, salt_row, tessera):
-    """A floor point's tessera, as scene._mat_mosaic: its row and column, the row's shift (float32), the
-    point's place in the tessera (fx, fy: float64, as numpy's float32 - int64)."""
-    gy = yi / tessera
+    """A floor point's tessera (side ``tessera`` m), as scene._mat_mosaic: its row and column, the row's shift
+    (float32), the point's place in the tessera (fx, fy: float64, as numpy's float32 - int64)."""
+    gy = yi / np.float32(tessera)
     row = np.int64(np.floor(gy))
     shift = _unit(_hash(row, 0, salt_row))
-    gx = xi / tessera + shift
+    gx = xi / np.float32(tessera) + shift
     col = np.int64(np.floor(gx))
     return row, col, shift, np.float64(gx) - np.float64(col), np.float64(gy) - np.float64(row)
 
 
 @numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
-def mosaic_centres(x, y, salt, cx, cy):
-    """The centre (float64) of each floor point's tessera, as scene._mat_mosaic (TESSERA_M = 0.025 m)."""
+def mosaic_centres(x, y, salt, tessera, cx, cy):
+    """The centre (float64) of each floor point's tessera (side ``tessera`` m), as scene._mat_mosaic."""
     salt_row = np.uint64(salt) ^ np.uint64(0x51)
     for i in range(x.size):
-        row, col, shift, _, _ = _tessera(x[i], y[i], salt_row, np.float32(0.025))
-        cx[i] = (np.float64(col) + 0.5 - np.float64(shift)) * 0.025
-        cy[i] = (np.float64(row) + 0.5) * 0.025
+        row, col, shift, _, _ = _tessera(x[i], y[i], salt_row, tessera)
+        cx[i] = (np.float64(col) + 0.5 - np.float64(shift)) * tessera
+        cy[i] = (np.float64(row) + 0.5) * tessera
 
 
 @numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
-def mosaic_paint(x, y, cx, cy, noise, own, salt, motifs, motif_start, cuts, class_refl, class_rgb, refl, rgb):
+def mosaic_paint(x, y, cx, cy, noise, own, salt, tessera, motifs, motif_start, cuts, class_refl, class_rgb, refl, rgb):
     """The mosaic floors, as scene._mat_mosaic and scene._apply_motifs (which document them): ``refl``
     (float32) and ``rgb`` ((n, 3) float32) are written. x, y: float32 floor points; cx, cy: their
     tesserae's centres (mosaic_centres); noise: the fBm at the centres (float32); own: the owner room;
@@ -284,7 +284,7 @@ def mosaic_paint(x, y, cx, cy, noise, own, salt, motifs, motif_start, cuts, clas
     last_row, last_col, last_own = np.int64(0), np.int64(0), np.int32(-2)
     base, shade, cls = f32(0.0), f32(0.0), np.int64(0)
     for i in range(x.size):
-        row, col, _, fx, fy = _tessera(x[i], y[i], salt_row, f32(0.025))
+        row, col, _, fx, fy = _tessera(x[i], y[i], salt_row, tessera)
         k = own[i]
         if row != last_row or col != last_col or k != last_own:
             last_row, last_col, last_own = row, col, k

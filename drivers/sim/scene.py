@@ -31,6 +31,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from drivers.sim import kernels
+
 # Material indices are positions in this tuple (Scene.materials); other modules may rely on the names.
 # fmt: off
 MATERIALS = (
@@ -294,27 +296,24 @@ def _vnoise(x, y, scale: float, salt: int) -> np.ndarray:
 
 def _vnoise_add(x, y, scale: float, salt: int, weight, out) -> None:
     """out += weight * _vnoise(x, y, scale, salt); x and y float32 or float64 arrays of out's shape."""
-    from drivers.sim.kernels import vnoise_add
-
     x, y = np.asarray(x), np.asarray(y)
     if x.dtype != y.dtype or x.dtype not in (np.float32, np.float64) or x.shape != out.shape:
         out += weight * _vnoise_numpy(x, y, scale, salt)  # (the compiled loop wants one float type)
         return
     c, s, ox, oy = (x.dtype.type(v) for v in _vnoise_params(scale, salt))  # numpy's weak scalars: x's type
     flat = out.reshape(-1)
-    vnoise_add(np.ascontiguousarray(x).reshape(-1), np.ascontiguousarray(y).reshape(-1), c, s, ox, oy, salt, np.float32(weight), flat)
+    kernels.vnoise_add(np.ascontiguousarray(x).reshape(-1), np.ascontiguousarray(y).reshape(-1), c, s, ox, oy, salt, np.float32(weight), flat)
     if not np.shares_memory(flat, out):
         out[...] = flat.reshape(out.shape)
 
 
 def compile_texture_loops() -> None:
-    """Compile the texture loops now (numba, a few seconds) rather than in each worker process on first use."""
+    """Compile (or load from numba's cache) every loop of kernels the simulator calls, for the types it calls
+    them with, now rather than in each worker process on first use. (Scene.cast compiles refine_hits.)"""
     for dtype in (np.float32, np.float64):  # wall coordinates are float32; the mosaic's tessera centres float64
         _vnoise(np.zeros(1, dtype), np.zeros(1, dtype), 1.0, 0)
     one = np.zeros(1, np.float32)
     _fresco_paint(SimpleNamespace(_own_height=np.full(1, 3.0, np.float32)), one, one, np.full(1, 8, np.int64), 0)
-    from drivers.sim import kernels
-
     rows32, rows8, index = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8), np.zeros(1, np.int64)
     kernels.points_along(np.zeros(3), np.zeros((1, 3)), np.zeros(1), rows32)
     kernels.group_by_material(index, np.zeros(1, np.int8), np.zeros(1, np.int64), index.copy())
@@ -627,12 +626,10 @@ class Scene:
     def _refine(self, t_hit, prim_hit, o, d) -> Hits:
         """Embree's float32 ranges recomputed in float64 on the hit triangle's plane (compiled loop
         kernels.refine_hits, the bits of _refine_numpy)."""
-        from drivers.sim.kernels import refine_hits
-
         n = len(d)
         t, prim, normal = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
         one = o[:1] if o.strides[0] == 0 else o  # one origin for every ray: passed once
-        refine_hits(t_hit, prim_hit, _c_writable(one), _c_writable(d), self.normals, self._plane, t, prim, normal)
+        kernels.refine_hits(t_hit, prim_hit, _c_writable(one), _c_writable(d), self.normals, self._plane, t, prim, normal)
         return Hits(t, prim, normal, rays=(o, d))
 
     def _refine_numpy(self, t_hit, prim_hit, o, d) -> Hits:
@@ -661,8 +658,6 @@ class Scene:
     def surface(self, points, prim):
         """Reflectance (float32 in [0, 1]) and colour (uint8 RGB) at points on triangles ``prim``;
         a pure function of (point, the triangle's material/owner/normal axis, seed). prim -1 -> 0, black."""
-        from drivers.sim.kernels import gather_rows, group_by_material, scatter_rows
-
         # float32 is plenty for textures (at 100 m from the origin: 8 um) and halves the memory traffic
         p = _c_writable(np.asarray(points, np.float32).reshape(-1, 3))
         prim = _c_writable(np.asarray(prim, np.int64).reshape(-1))
@@ -673,11 +668,11 @@ class Scene:
         # each group contiguously
         counts = np.zeros(len(MATERIALS), np.int64)
         order = np.empty(int(np.count_nonzero(prim >= 0)), np.int64)
-        group_by_material(prim, self._material8, counts, order)
+        kernels.group_by_material(prim, self._material8, counts, order)
         ps, ns = np.empty((len(order), 3), np.float32), np.empty((len(order), 3), np.float32)
-        gather_rows(p, order, ps)
+        kernels.gather_rows(p, order, ps)
         prs = prim[order]
-        gather_rows(self._normals32, prs, ns)
+        kernels.gather_rows(self._normals32, prs, ns)
         own = self.owner[prs]
         out_r = np.empty(len(ps), np.float32)
         out_c = np.empty((len(ps), 3), np.uint8)
@@ -691,7 +686,7 @@ class Scene:
             out_r[sl] = np.clip(r, 0.0, MARKER_REFLECTANCE if MATERIALS[m] == "marker" else MAX_REFLECTANCE)
             out_c[sl] = np.clip(c + 0.5, 0, 255)  # rounds; the assignment casts to uint8
         refl[order] = out_r
-        scatter_rows(out_c, order, rgb)
+        kernels.scatter_rows(out_c, order, rgb)
         return refl, rgb
 
     # -- free space ---------------------------------------------------------------------------------
@@ -1588,17 +1583,15 @@ MOSAIC_NOISE = ((0.05, 0.1, 0.2, 0.4), (0.32, 0.22, 0.14, 0.09), 2.2)  # over te
 def _mat_mosaic(sc, p, n, own):
     """The mosaic floors (compiled loops kernels.mosaic_centres and mosaic_paint; the bits of
     _mat_mosaic_numpy, which documents them)."""
-    from drivers.sim.kernels import mosaic_centres, mosaic_paint
-
     salt = _salt(sc.seed, "mosaic")
     x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
     cx, cy = np.empty(len(x)), np.empty(len(x))
-    mosaic_centres(x, y, salt, cx, cy)
+    kernels.mosaic_centres(x, y, salt, TESSERA_M, cx, cy)
     scales, weights, contrast = MOSAIC_NOISE
     noise = _fbm(cx, cy, scales, weights, salt ^ 0x77, contrast=contrast)
     motifs, motif_start = _motif_table(sc)
     refl, rgb = np.empty(len(x), np.float32), np.empty((len(x), 3), np.float32)
-    mosaic_paint(x, y, cx, cy, noise, _c_writable(np.asarray(own, np.int32)), salt, motifs, motif_start,
+    kernels.mosaic_paint(x, y, cx, cy, noise, _c_writable(np.asarray(own, np.int32)), salt, TESSERA_M, motifs, motif_start,
                  _TESSERA_CUTS, _TESSERA_REFL, _TESSERA_RGB, refl, rgb)  # fmt: skip
     return refl, rgb
 
@@ -1738,12 +1731,10 @@ def _fresco_paint(sc, u, z, key, salt):
     """The paint (rgb float32 before the lime's shading) and the lime's mottle in [0, 1] at wall points
     (u along the wall, z above the room's floor, float32; key: the wall face): the compiled loop
     kernels.fresco_paint, which gives the bits of _fresco_paint_numpy."""
-    from drivers.sim.kernels import fresco_paint
-
     scales, weights, contrast = FRESCO_MOTTLE
     mottle = _fbm(u, z, scales, weights, salt ^ 0x2222, contrast=contrast)
     rgb = np.empty((len(u), 3), np.float32)
-    fresco_paint(np.ascontiguousarray(u, np.float32), np.ascontiguousarray(z, np.float32), np.ascontiguousarray(key, np.int64),
+    kernels.fresco_paint(np.ascontiguousarray(u, np.float32), np.ascontiguousarray(z, np.float32), np.ascontiguousarray(key, np.int64),
                  mottle, sc._own_height, salt, _FRESCO_RGB, rgb)  # fmt: skip
     return rgb, mottle
 
