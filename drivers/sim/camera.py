@@ -7,6 +7,7 @@ rotating about the scanner's z axis) are in scanflow/camera.py.
 
 from __future__ import annotations
 
+import functools
 import math
 from datetime import datetime
 from pathlib import Path
@@ -17,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from drivers import head_angles as head_angle_log
 from drivers.csv_log import write_log
 from drivers.sim import kernels
+from drivers.sim.scene import GRID_CONTEXT
 from scanflow import se3
 from scanflow.camera import DEFAULT_DIST, MAX_SIDE_PX, SENSOR_MM, Camera, T_scan_camera_at  # noqa: F401  (re-exported)
 from scanflow.files import atomic_path
@@ -91,9 +93,9 @@ def render(
 
     Colour = surface rgb * (ambient + (1 - ambient) |cos incidence|) (a soft light at the camera);
     sky where no surface is hit; then Gaussian sensor noise of ``noise_sigma`` grey levels when an
-    ``rng`` is given (none without: the noise-free image).
+    ``rng`` is given (none without: the noise-free image), rounded to the nearest level (half to even).
 
-    One ray per pixel centre, except inside ``area_box`` (u0, v0, u1, v1 in pixels, e.g. around a
+    One ray per pixel centre (Scene.cast_grid: Embree casts about a third of them), except inside ``area_box`` (u0, v0, u1, v1 in pixels, e.g. around a
     calibration board): there each pixel where the image changes (edges, corners) is the mean of
     ``area_samples`` x ``area_samples`` rays spread over its area, as a sensor integrates light. A point-sampled edge moves in whole-pixel steps, which
     put the chessboard corners 0.2 px (RMS) off and the calibrated principal point 1-3 px off; a real
@@ -102,25 +104,42 @@ def render(
     rays = camera.pixel_rays()
     T = np.asarray(T_site_camera, dtype=float)
     R, origin = T[:3, :3], T[:3, 3]
+    W, H = camera.width, camera.height
     out = np.empty((rays.shape[0], 3), dtype=np.float32)
-    for start in range(0, rays.shape[0], chunk):
-        _shade(scene, origin, rays[start : start + chunk] @ R.T, ambient, sky_rgb, out[start : start + chunk])
-    image = out.reshape(camera.height, camera.width, 3)
+    # bands of rows, each cast with the rows around it that Scene.cast_grid needs to decide it
+    band = max(2, (chunk // W) & ~1)
+    for r0 in range(0, H, band):
+        r1 = min(r0 + band, H)
+        a, b = max(r0 - GRID_CONTEXT + 1, 0) & ~1, min(r1 + GRID_CONTEXT, H)
+        dirs = rays[a * W : b * W] @ R.T
+        hits = scene.cast_grid(origin, dirs, W, rows=(r0 - a, r1 - a))
+        _shade(scene, origin, dirs[(r0 - a) * W : (r1 - a) * W], hits, ambient, sky_rgb, out[r0 * W : r1 * W])
+    image = out.reshape(H, W, 3)
     if area_box is not None and area_samples > 1:
         _integrate_area(scene, camera, R, origin, area_box, area_samples, ambient, sky_rgb, chunk, image)
-    if rng is not None and noise_sigma > 0:
-        noise = rng.standard_normal(image.shape, dtype=np.float32)
-        noise *= np.float32(noise_sigma)
-        image += noise
-        del noise
-    np.rint(image, out=image)
-    np.clip(image, 0, 255, out=image)
-    return image.astype(np.uint8)
+    if rng is None or noise_sigma <= 0:
+        np.rint(image, out=image)
+        np.clip(image, 0, 255, out=image)
+        return image.astype(np.uint8)
+    # Gaussian noise as 16-bit draws looked up in a table of the normal quantiles, added, rounded and
+    # clipped in one compiled pass: a third of the time of rng.standard_normal and three more passes
+    draws = np.frombuffer(rng.bytes(2 * image.size), dtype="<u2")
+    photo = np.empty(image.shape, np.uint8)
+    kernels.add_noise_to_uint8(image.reshape(-1), draws, _normal_quantiles() * np.float32(noise_sigma), photo.reshape(-1))
+    return photo
 
 
-def _shade(scene, origin, dirs, ambient, sky_rgb, block) -> None:
-    """The colour seen along each ray ``dirs`` (site frame) from ``origin``, written into ``block``."""
-    hits = scene.cast(np.broadcast_to(origin, dirs.shape), dirs)
+@functools.lru_cache(maxsize=1)
+def _normal_quantiles() -> np.ndarray:
+    """The standard normal's quantiles at the centres of 65536 equal-probability bins, float32: a 16-bit
+    uniform draw looked up here is a Gaussian draw (to 4.2 sigma; the bins' widths are far below a grey level)."""
+    from scipy.special import ndtri
+
+    return ndtri((np.arange(1 << 16) + 0.5) / (1 << 16)).astype(np.float32)
+
+
+def _shade(scene, origin, dirs, hits, ambient, sky_rgb, block) -> None:
+    """The colour seen along each ray ``dirs`` (site frame) from ``origin`` with first ``hits``, written into ``block``."""
     block[:] = sky_rgb
     t_hit = np.asarray(hits.t, dtype=float)
     hit = np.isfinite(t_hit)
@@ -156,7 +175,8 @@ def _integrate_area(scene, camera, R, origin, box, k, ambient, sky_rgb, chunk, i
         dirs = np.column_stack([xy, np.ones(len(xy))])
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         block = np.empty((len(dirs), 3), dtype=np.float32)
-        _shade(scene, origin, dirs @ R.T, ambient, sky_rgb, block)
+        dirs = dirs @ R.T
+        _shade(scene, origin, dirs, scene.cast(np.broadcast_to(origin, dirs.shape), dirs), ambient, sky_rgb, block)
         image[r, c] = block.reshape(len(r), k * k, 3).mean(axis=1, dtype=np.float32)
 
 

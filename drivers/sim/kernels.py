@@ -337,3 +337,87 @@ def _tessera_class(row, col, k, px, py, noise, salt, motifs, motif_start, cuts):
             if abs(across - (motifs[m, 2] + motifs[m, 3] * np.sin(arg))) < motifs[m, 7] / 2:
                 cls = 2
     return np.int64(cls)
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def grid_from_samples(
+    width, rows, ring, origin, dirs, c_t, c_prim, c_normal, group, normals, plane, edge_n, edge_c, margin, t, prim, normal, todo
+):
+    """An image block's first hits from the hits of its even rows' even columns (Scene.cast_grid documents
+    the rule). ``dirs`` (rows * width, 3) the block's rays, row-major, from one ``origin``; c_* the hits of
+    the samples, (ceil(rows / 2) * ceil(width / 2)) row-major. Writes t, prim, normal of every pixel it
+    can decide and returns how many pixel indices it wrote into ``todo``: the pixels to cast for real."""
+    hc, wc = (rows + 1) // 2, (width + 1) // 2
+    # per sample: its surface (-1: a miss), and whether every sample within ``ring`` of it is on that surface
+    # (-1 where that window leaves the block); a pixel's window is the union of its block corners' windows
+    g = np.empty(hc * wc, np.int64)
+    for s in range(hc * wc):
+        g[s] = group[c_prim[s]] if c_prim[s] >= 0 else -1
+    uniform = np.full(hc * wc, -1, np.int64)
+    for a in range(ring, hc - ring):
+        for b in range(ring, wc - ring):
+            gs = g[a * wc + b]
+            if gs < 0:
+                continue
+            same = True
+            for a2 in range(a - ring, a + ring + 1):
+                for b2 in range(b - ring, b + ring + 1):
+                    if g[a2 * wc + b2] != gs:
+                        same = False
+                        break
+                if not same:
+                    break
+            if same:
+                uniform[a * wc + b] = gs
+    n_todo = 0
+    for r in range(rows):
+        r0, odd_r = r // 2, r % 2
+        for c in range(width):
+            i = r * width + c
+            c0, odd_c = c // 2, c % 2
+            if odd_r == 0 and odd_c == 0:  # a sample
+                s = r0 * wc + c0
+                t[i], prim[i] = c_t[s], c_prim[s]
+                normal[i, 0], normal[i, 1], normal[i, 2] = c_normal[s, 0], c_normal[s, 1], c_normal[s, 2]
+                continue
+            found = False
+            if r0 + odd_r < hc and c0 + odd_c < wc:
+                s0 = r0 * wc + c0
+                gs = uniform[s0]
+                if gs >= 0 and uniform[s0 + odd_c] == gs and uniform[s0 + odd_r * wc] == gs and uniform[s0 + odd_r * wc + odd_c] == gs:
+                    d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+                    # the triangles of the pixel's block corners, in turn: the first that holds the ray
+                    for k in range(4):
+                        p = c_prim[s0 + (k >> 1) * odd_r * wc + (k & 1) * odd_c]
+                        n0, n1, n2 = normals[p, 0], normals[p, 1], normals[p, 2]
+                        den = (n0 * d0 + n2 * d2) + n1 * d1  # summed as refine_hits
+                        if abs(den) < 1e-3:  # grazing (the whole surface): left to Embree
+                            break
+                        tr = (plane[p] - ((n0 * origin[0] + n2 * origin[2]) + n1 * origin[1])) / den
+                        if not tr > 0:
+                            break
+                        x0, x1, x2 = origin[0] + tr * d0, origin[1] + tr * d1, origin[2] + tr * d2
+                        inside = True
+                        for e in range(3):
+                            if edge_n[p, e, 0] * x0 + edge_n[p, e, 1] * x1 + edge_n[p, e, 2] * x2 - edge_c[p, e] < margin:
+                                inside = False
+                                break
+                        if inside:
+                            found = True
+                            t[i], prim[i] = tr, p
+                            if den > 0:
+                                n0, n1, n2 = -n0, -n1, -n2
+                            normal[i, 0], normal[i, 1], normal[i, 2] = n0, n1, n2
+                            break
+            if not found:
+                todo[n_todo] = i
+                n_todo += 1
+    return n_todo
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def add_noise_to_uint8(values, draws, table, out):
+    """out = clip(rint(values + table[draws]), 0, 255) as uint8 (rint: half to even, as np.rint)."""
+    for i in range(values.shape[0]):
+        v = np.rint(values[i] + table[draws[i]])
+        out[i] = np.uint8(min(max(v, np.float32(0.0)), np.float32(255.0)))

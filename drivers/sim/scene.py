@@ -59,6 +59,12 @@ ROBOT_HEIGHT_M = 1.0  # wall pieces starting below this are obstacles for is_fre
 # two workers each spreading every cast over both cores kept 4 threads on 2 cores, and the idle TBB
 # threads spin, which cost more CPU than the casts themselves. Each ray's hit is the same either way.
 RAY_THREADS = 0
+# Scene.cast_grid: an interpolated pixel needs its (2 + 2 GRID_RING)^2 nearest samples on one surface, and
+# its ray more than GRID_EDGE_MARGIN_M inside a triangle's edges (Embree's float32 edge decisions err by
+# ~1e-5 m at 100 m). GRID_CONTEXT: rows a block of an image needs around the rows it keeps.
+GRID_RING = 1
+GRID_EDGE_MARGIN_M = 1e-4
+GRID_CONTEXT = 2 * GRID_RING + 1
 
 _ROOM_KEYS = (
     "id",
@@ -320,6 +326,12 @@ def compile_texture_loops() -> None:
     kernels.gather_rows(rows32, index, rows32.copy())
     kernels.scatter_rows(rows8, index, rows8.copy())
     _mat_mosaic(SimpleNamespace(seed=0, _params=[]), np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32), np.zeros(1, np.int32))
+    f64, i64, v3 = np.zeros(1), np.zeros(1, np.int64), np.zeros((1, 3))
+    kernels.grid_from_samples(
+        1, 1, GRID_RING, np.zeros(3), v3, f64, i64, v3, i64, v3, f64, np.zeros((1, 3, 3)), v3, GRID_EDGE_MARGIN_M,
+        f64.copy(), i64.copy(), v3.copy(), i64.copy(),
+    )  # fmt: skip
+    kernels.add_noise_to_uint8(np.zeros(1, np.float32), np.frombuffer(bytes(2), "<u2"), np.zeros(1, np.float32), np.zeros(1, np.uint8))  # read-only draws, as render passes them
 
 
 def _vnoise_numpy(x, y, scale: float, salt: int) -> np.ndarray:
@@ -564,6 +576,7 @@ class Scene:
         self._normals32 = nrm.astype(np.float32)
         self._material8 = self.material.astype(np.int8)
         self._plane = np.einsum("ij,ij->i", nrm, tri[:, 0])  # n . x = d, for float64 range refinement
+        self._group, self._edge_n, self._edge_c = _surface_groups(tri, nrm, self._plane, self.material, self.owner)
         self.rooms = facts["rooms"]
         self.doors = facts["doors"]
         self.windows = facts["windows"]
@@ -622,6 +635,43 @@ class Scene:
         ans = self._raycaster().cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=RAY_THREADS)
         del rays
         return self._refine(ans["t_hit"].numpy(), ans["primitive_ids"].numpy(), o, d)
+
+    def cast_grid(self, origin, dirs, width: int, rows=None) -> Hits:
+        """First hits of an image's rays from one ``origin``, as cast() gives them, casting about a third.
+
+        ``dirs`` (h * width, 3): a block of the image's rays (unit, site frame), row-major, starting at an
+        even image row; ``rows`` (r0, r1): the block's rows to return (all by default). Embree casts the
+        even rows' even columns. Any other pixel whose (2 + 2 GRID_RING)^2 nearest samples all hit one
+        surface (triangles with the same plane, material and owner: everything its colour depends on)
+        gets its hit on that plane in float64, as _refine computes it, when its ray meets one of its
+        block's sample triangles more than GRID_EDGE_MARGIN_M inside the edges and not at a grazing
+        angle. Edges, silhouettes, misses and the block's border are cast. So the result differs from
+        cast() only where an object slips between the samples all round, one narrower than about two
+        pixels; none of the demo's 72 M photo pixels did (tests/sim/test_scene.py). A block cut from an
+        image needs GRID_CONTEXT rows of it on each side of the kept rows to decide them as the whole
+        image would."""
+        origin = np.asarray(origin, np.float64).reshape(3)
+        dirs = _c_writable(np.asarray(dirs, np.float64).reshape(-1, 3))
+        width = int(width)
+        if width < 1 or len(dirs) % width:
+            raise ValueError(f"cast_grid: {len(dirs)} rays are not rows of {width}")
+        h = len(dirs) // width
+        r0, r1 = (0, h) if rows is None else (int(rows[0]), int(rows[1]))
+        samples = _c_writable(dirs.reshape(h, width, 3)[0::2, 0::2].reshape(-1, 3))
+        s = self.cast(origin[None], samples)
+        del samples
+        n = h * width
+        t, prim, normal = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
+        todo = np.empty(n, np.int64)
+        n_todo = kernels.grid_from_samples(
+            width, h, GRID_RING, origin, dirs, s.t, s.prim, s.normal, self._group, self.normals, self._plane,
+            self._edge_n, self._edge_c, GRID_EDGE_MARGIN_M, t, prim, normal, todo,
+        )  # fmt: skip
+        todo = todo[:n_todo]
+        c = self.cast(origin[None], dirs[todo])
+        t[todo], prim[todo], normal[todo] = c.t, c.prim, c.normal
+        keep = slice(r0 * width, r1 * width)
+        return Hits(t[keep], prim[keep], normal[keep], rays=(np.broadcast_to(origin, (len(t[keep]), 3)), dirs[keep]))
 
     def _refine(self, t_hit, prim_hit, o, d) -> Hits:
         """Embree's float32 ranges recomputed in float64 on the hit triangle's plane (compiled loop
@@ -896,6 +946,29 @@ def _chessboard_spec(o, path):
     if "id" in o:
         board["id"] = str(o["id"])
     return board
+
+
+def _surface_groups(tri, nrm, plane, material, owner):
+    """For Scene.cast_grid: each triangle's surface (the first triangle with the same normal and plane bits,
+    material and owner: coplanar pieces such as two rooms' overlapping wall slabs shade alike), and its
+    edges as inward unit normals in its plane with offsets (a point is inside when every n . x - c >= 0).
+    Degenerate triangles get nan edges: never inside."""
+    key = np.concatenate(
+        [nrm.view(np.int64), plane.view(np.int64)[:, None], material[:, None].astype(np.int64), owner[:, None].astype(np.int64)],
+        axis=1,
+    )
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    group = np.ascontiguousarray(first[inverse.ravel()], np.int64)
+    edges = np.roll(tri, -1, axis=1) - tri  # v0->v1, v1->v2, v2->v0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        edge_n = np.cross(nrm[:, None, :], edges)
+        edge_n /= np.linalg.norm(edge_n, axis=2, keepdims=True)
+        edge_c = np.einsum("fkj,fkj->fk", edge_n, tri)
+        # n x e points inside for counter-clockwise triangles about n; turn any that point away
+        flip = np.einsum("fkj,fj->fk", edge_n, tri.mean(axis=1)) - edge_c < 0
+    edge_n[flip] *= -1.0
+    edge_c[flip] *= -1.0
+    return group, np.ascontiguousarray(edge_n), np.ascontiguousarray(edge_c)
 
 
 def set_ray_threads(n: int) -> None:

@@ -49,6 +49,13 @@ class BoxScene:
         prim = np.where(hit, self._first[geom] + r["primitive_ids"].numpy(), -1)
         return Hits(t, prim, r["primitive_normals"].numpy().astype(float))
 
+    def cast_grid(self, origin, dirs, width, rows=None):
+        """Scene.cast_grid's protocol in its plain form: every ray of the kept rows cast."""
+        h = len(dirs) // width
+        r0, r1 = (0, h) if rows is None else rows
+        d = dirs[r0 * width : r1 * width]
+        return self.cast(np.broadcast_to(origin, d.shape), d)
+
     def surface(self, points, prim):
         # Walls: a smooth dark pattern from the coordinates (never above 80); extras: white.
         wall = (45 + 30 * np.sin(points * np.array([2.1, 1.7, 2.9]))).astype(np.uint8)
@@ -253,13 +260,36 @@ def test_render_shading_and_sky(T_site_camera):
     white = type(
         "White",
         (),
-        {"cast": wall.cast, "surface": lambda self, p, prim: (np.ones(len(p)), np.full((len(p), 3), 200, np.uint8))},
+        {"cast": wall.cast, "cast_grid": wall.cast_grid, "surface": lambda self, p, prim: (np.ones(len(p)), np.full((len(p), 3), 200, np.uint8))},
     )()
     img = C.render(white, small, np.eye(4), ambient=0.55).astype(float)
     centre = img[small.height // 2, small.width // 2, 0]
     assert centre == pytest.approx(200, abs=1)
     ray = small.pixel_rays()[0]
     assert img[0, 0, 0] == pytest.approx(200 * (0.55 + 0.45 * ray[2]), abs=1)
+
+
+def test_sensor_noise_is_gaussian_and_rounded_as_numpy_would():
+    """The photo noise: 16-bit draws looked up in the normal's quantiles, added, rounded (half to even)
+    and clipped in one compiled pass, with numpy's result on values at halves and out of range; the
+    draws are Gaussian (mean, sigma, kurtosis, tails)."""
+    from drivers.sim import kernels
+
+    table = C._normal_quantiles()
+    assert table.dtype == np.float32 and len(table) == 1 << 16
+    assert abs(table.mean()) < 1e-6 and table.std() == pytest.approx(1.0, abs=2e-4)
+    assert (table[::-1] == -table).all() and 4.0 < table[-1] < 4.4
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.uniform(-20, 280, 200_000), np.arange(-3, 260) + 0.5]).astype(np.float32)
+    draws = rng.integers(0, 1 << 16, len(values)).astype(np.uint16)
+    scaled = table * np.float32(1.5)
+    out = np.empty(len(values), np.uint8)
+    kernels.add_noise_to_uint8(values, draws, scaled, out)
+    assert np.array_equal(out, np.clip(np.rint(values + scaled[draws]), 0, 255).astype(np.uint8))
+    z = table[rng.integers(0, 1 << 16, 1_000_000)].astype(float)
+    assert abs(z.mean()) < 0.005 and z.std() == pytest.approx(1.0, abs=0.005)
+    assert ((z - z.mean()) ** 4).mean() / z.var() ** 2 == pytest.approx(3.0, abs=0.05)
+    assert (np.abs(z) > 3).mean() == pytest.approx(0.0027, abs=0.0004)
 
 
 def test_render_is_repeatable_and_its_time_printed(cam, T_site_camera, capsys):
@@ -434,7 +464,8 @@ def test_area_integration_only_where_the_image_changes_gives_the_whole_box_integ
     scene = FlatWalls(T_site_camera[:3, 3] - 8.0, (16.0, 16.0, 16.0), [cube])
     box = (60, 30, 260, 190)
     base = np.empty((small.height * small.width, 3), np.float32)  # one ray per pixel, before noise and rounding
-    C._shade(scene, origin, small.pixel_rays() @ R.T, 0.55, C.SKY_RGB, base)
+    dirs = small.pixel_rays() @ R.T
+    C._shade(scene, origin, dirs, scene.cast(np.broadcast_to(origin, dirs.shape), dirs), 0.55, C.SKY_RGB, base)
     base = base.reshape(small.height, small.width, 3)
     edges, whole = base.copy(), base.copy()
     C._integrate_area(scene, small, R, origin, box, 3, 0.55, C.SKY_RGB, 1 << 12, edges)

@@ -645,3 +645,100 @@ def test_compiled_mosaic_gives_the_numpy_bits():
         assert refl.dtype == ref_refl.dtype == np.float32 and np.array_equal(refl, ref_refl) and np.array_equal(rgb, ref_rgb)
     refl, _ = S._mat_mosaic(scene, p, n, own)
     assert len(np.unique(np.round(refl, 2))) > 20 and (refl == np.float32(0.3)).mean() > 0.1  # tesserae and joints
+
+
+def _demo_scene():
+    from scanflow.config import load_site
+
+    sim = load_site("config/sites/demo.yaml")["simulation"]
+    return build_scene(sim["scene"], seed=sim["seed"]), sim
+
+
+def _grid_and_full(scene, camera, T_site_camera):
+    """(cast_grid's hits, cast's hits, rays Embree cast for the grid) of one photo's pixel rays."""
+    dirs = camera.pixel_rays() @ T_site_camera[:3, :3].T
+    origin = T_site_camera[:3, 3]
+    cast, embree = scene.cast, []
+
+    def counted(o, d):
+        embree.append(len(d))
+        return cast(o, d)
+
+    scene.cast = counted
+    try:
+        grid = scene.cast_grid(origin, dirs, camera.width)
+    finally:
+        del scene.cast
+    return grid, scene.cast(np.broadcast_to(origin, dirs.shape), dirs), sum(embree)
+
+
+def test_grid_cast_gives_the_hits_of_casting_every_ray():
+    """Scene.cast_grid (Embree casts the even rows' even columns, edges and silhouettes; the rest is
+    solved on the samples' surface) gives cast()'s ranges and normals to the bit, and triangles of the same
+    surface, for a demo scan position's photos all round: walls, columns, the chandelier, doors, mosaics.
+    A block with GRID_CONTEXT rows around its kept rows decides them as the whole image does."""
+    from drivers.sim import camera as cam
+    from drivers.sim.scene import GRID_CONTEXT
+    from scanflow.odometry import mount_transform, robot_pose
+
+    scene, sim = _demo_scene()
+    camera = cam.Camera.from_dslr(800)
+    x, y, yaw = sim["days"][0]["scans"][1]["at"]
+    T_site_scan = robot_pose(x, y, np.radians(yaw)) @ mount_transform(sim["mount"])
+    pixels = cast_rays = 0
+    for k in range(6):
+        T = T_site_scan @ cam.T_scan_camera_at(cam.default_T_scan_camera0(), k * np.pi / 3)
+        grid, full, n = _grid_and_full(scene, camera, T)
+        assert np.array_equal(grid.t, full.t) and np.array_equal(grid.normal, full.normal)
+        hit = full.prim >= 0
+        assert np.array_equal(grid.prim >= 0, hit)
+        assert np.array_equal(scene._group[grid.prim[hit]], scene._group[full.prim[hit]])
+        _, rgb_grid = scene.surface(grid.point, grid.prim)
+        _, rgb_full = scene.surface(full.point, full.prim)
+        assert np.array_equal(rgb_grid, rgb_full)
+        pixels, cast_rays = pixels + len(full.t), cast_rays + n
+    print(f"\ncast_grid: Embree cast {cast_rays / pixels:.1%} of {pixels} rays")
+    assert cast_rays < 0.5 * pixels
+
+    # a block: rows 100-163 of the last photo with their context, as render cuts it
+    W = camera.width
+    dirs = camera.pixel_rays() @ T[:3, :3].T
+    a, b = 100 - GRID_CONTEXT + 1, 164 + GRID_CONTEXT
+    block = scene.cast_grid(T[:3, 3], dirs[a * W : b * W], W, rows=(100 - a, 164 - a))
+    assert np.array_equal(block.t, grid.t[100 * W : 164 * W]) and np.array_equal(block.normal, grid.normal[100 * W : 164 * W])
+    with pytest.raises(ValueError, match="not rows of 800"):
+        scene.cast_grid(T[:3, 3], dirs[:-1], W)
+
+
+def test_grid_cast_misses_only_what_slips_between_its_samples():
+    """The rule's limit, as its docstring states it: a plate narrower than the samples' spacing, seen only
+    by an odd row's odd column, is missed by cast_grid (cast() sees it); a plate three pixels wide is
+    found, with the same hits as cast() all round it."""
+    from drivers.sim import camera as cam
+    from drivers.sim.scene import Scene
+
+    base = build_scene({"rooms": [ROOM]}, seed=1)
+    camera = cam.Camera.from_dslr(400, dist=(0.0, 0.0, 0.0, 0.0, 0.0))
+    T = se3.make(cam.R_SCAN_CAMERA0, [1.0, 2.0, 1.5])  # looking along +x at the wall x = 6
+    rays = camera.pixel_rays() @ T[:3, :3].T
+    v, u = camera.height // 2 | 1, camera.width // 2 | 1  # an odd row and column: not a sample
+    assert v % 2 and u % 2
+    centre = T[:3, 3] + 2.0 * rays[v * camera.width + u]  # 2 m in front of the camera, on that pixel's ray
+    pitch = 2.0 / camera.fx  # one pixel at 2 m
+    for width_px, missed in ((0.6, True), (3.0, False)):
+        h = width_px * pitch / 2
+        plate = np.array([[0, -h, -h], [0, h, -h], [0, h, h], [0, -h, h]]) + centre  # faces the camera
+        v_all = np.vstack([base.vertices, plate])
+        f_all = np.vstack([base.triangles, np.array([[0, 1, 2], [0, 2, 3]]) + len(base.vertices)])
+        scene = Scene(
+            v_all, f_all, np.append(base.material, [MAT["wood"]] * 2), np.append(base.owner, [-1, -1]),
+            base._params, base.seed, base._facts, base._obstacles, base._plan,
+        )  # fmt: skip
+        grid, full, _ = _grid_and_full(scene, camera, T)
+        on_plate = full.prim >= len(base.triangles)
+        assert on_plate.sum() >= 1
+        if missed:
+            assert not (grid.prim >= len(base.triangles)).any()
+            assert np.array_equal(np.flatnonzero(grid.t != full.t), np.flatnonzero(on_plate))
+        else:
+            assert np.array_equal(grid.t, full.t) and np.array_equal(grid.prim >= len(base.triangles), on_plate)
