@@ -24,11 +24,10 @@ def write_log(path: str | Path, tag: str, columns: dict[str, str], rows: dict[st
     n = {len(rows[name]) for name in columns}
     if len(n) != 1:
         raise ValueError(f"columns of {path} differ in length: {n}")
-    lines = [f"# {tag}", ",".join(columns)]
-    data = [rows[name] for name in columns]
-    fmts = list(columns.values())
-    for i in range(n.pop()):
-        lines.append(",".join(fmt % (col[i],) for fmt, col in zip(fmts, data)))
+    # Python lists and one format string a row: indexing numpy arrays element by element was 4x slower
+    data = [rows[name].tolist() if isinstance(rows[name], np.ndarray) else list(rows[name]) for name in columns]
+    row = ",".join(columns.values())
+    lines = [f"# {tag}", ",".join(columns), *(row % values for values in zip(*data))]
     with atomic_path(path) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
 

@@ -14,6 +14,7 @@ import logging
 import multiprocessing
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -95,6 +96,11 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
     spec = ScannerSpec.from_dict(sim["scanner"])
     c = sim["camera"]
     camera = cam.Camera.from_dslr(c["width_px"], c["focal_mm"], c["sensor_width_mm"], c["dist"], sensor_height_mm=c["sensor_height_mm"])
+    # The camera's pixel rays (a second or more of OpenCV and numpy, which release the GIL) are computed on
+    # the other core while this thread plans the campaign; _run_tasks waits for them before the fork.
+    pool = ThreadPoolExecutor(1, thread_name_prefix="pixel-rays")
+    rays = pool.submit(camera.pixel_rays)
+    pool.shutdown(wait=False)  # its one thread ends with this job
     T_robot_scan = mount_transform(sim["mount"])
     params = robot.RobotParams.from_dict({k: v for k, v in sim["robot"].items() if k in ROBOT_KEYS})
     first = sim["days"][0]["scans"][0]["at"]
@@ -147,6 +153,7 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
             logged = tracking.tracking_log(stop_T, traj.stops, T_track_site, T_scan_sensor, scene.windows, scene.chandeliers, tparams, rngs[f"{d}/tracking"])
             tracking.write_tracking(raw / "tracking" / f"{d}.csv", logged)
 
+    rays.result()  # raises here if the distortion could not be inverted
     _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started)
     if tracking_on:
         markers = {m["id"]: m["centre"] for m in scene.markers}
