@@ -36,6 +36,7 @@ def _cache_dir() -> str:
 
 numba.config.CACHE_DIR = _cache_dir()
 _CACHE = bool(numba.config.CACHE_DIR)
+CACHED = _CACHE  # compiled loops persist on disk (simulate.compile_in_background relies on it)
 
 _M32 = np.uint64(0xFFFFFFFF)  # numba widens uint32 products to 64 bits: mask back to uint32 wrap-around
 _P1, _P2 = np.uint64(0x9E3779B1), np.uint64(0x85EBCA77)
@@ -421,3 +422,19 @@ def add_noise_to_uint8(values, draws, table, out):
     for i in range(values.shape[0]):
         v = np.rint(values[i] + table[draws[i]])
         out[i] = np.uint8(min(max(v, np.float32(0.0)), np.float32(255.0)))
+
+
+@numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
+def plane_coords(p, n, u, v, ax, side):
+    """scene._uv_numpy in one pass: ax = argmax |n| (the first of equal components), (u, v) = p without
+    that axis (x dropped: y, z; y dropped: x, z; z dropped: x, y), side = n[ax] > 0."""
+    for i in range(p.shape[0]):
+        k, m = 0, abs(n[i, 0])
+        if abs(n[i, 1]) > m:
+            k, m = 1, abs(n[i, 1])
+        if abs(n[i, 2]) > m:
+            k = 2
+        ax[i] = k
+        u[i] = p[i, 1] if k == 0 else p[i, 0]
+        v[i] = p[i, 1] if k == 2 else p[i, 2]
+        side[i] = n[i, k] > 0

@@ -313,25 +313,52 @@ def _vnoise_add(x, y, scale: float, salt: int, weight, out) -> None:
         out[...] = flat.reshape(out.shape)
 
 
-def compile_texture_loops() -> None:
+def compile_texture_loops(part: int | None = None) -> None:
     """Compile (or load from numba's cache) every loop of kernels the simulator calls, for the types it calls
-    them with, now rather than in each worker process on first use. (Scene.cast compiles refine_hits.)"""
-    for dtype in (np.float32, np.float64):  # wall coordinates are float32; the mosaic's tessera centres float64
-        _vnoise(np.zeros(1, dtype), np.zeros(1, dtype), 1.0, 0)
+    them with, now rather than in each worker process on first use. ``part`` 0 or 1: one of two halves
+    of about equal compile time (8 s each on a fresh machine), for compiling both at once
+    (simulate.compile_in_background)."""
+    halves = (_COMPILE_FIRST, _COMPILE_SECOND)
+    for warm_up in halves[part] if part is not None else halves[0] + halves[1]:
+        warm_up()
+
+
+def _warm_value_noise(dtype):
+    _vnoise(np.zeros(1, dtype), np.zeros(1, dtype), 1.0, 0)  # walls float32, the mosaic's tessera centres float64
+
+
+def _warm_fresco():
     one = np.zeros(1, np.float32)
     _fresco_paint(SimpleNamespace(_own_height=np.full(1, 3.0, np.float32)), one, one, np.full(1, 8, np.int64), 0)
-    rows32, rows8, index = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8), np.zeros(1, np.int64)
-    kernels.points_along(np.zeros(3), np.zeros((1, 3)), np.zeros(1), rows32)
-    kernels.group_by_material(index, np.zeros(1, np.int8), np.zeros(1, np.int64), index.copy())
-    kernels.gather_rows(rows32, index, rows32.copy())
-    kernels.scatter_rows(rows8, index, rows8.copy())
+
+
+def _warm_mosaic():
     _mat_mosaic(SimpleNamespace(seed=0, _params=[]), np.zeros((1, 3), np.float32), np.zeros((1, 3), np.float32), np.zeros(1, np.int32))
+
+
+def _warm_grid():
     f64, i64, v3 = np.zeros(1), np.zeros(1, np.int64), np.zeros((1, 3))
     kernels.grid_from_samples(
         1, 1, GRID_RING, np.zeros(3), v3, f64, i64, v3, i64, v3, f64, np.zeros((1, 3, 3)), v3, GRID_EDGE_MARGIN_M,
         f64.copy(), i64.copy(), v3.copy(), i64.copy(),
     )  # fmt: skip
+
+
+def _warm_rows_and_hits():
+    rows32, rows8, index = np.zeros((1, 3), np.float32), np.zeros((1, 3), np.uint8), np.zeros(1, np.int64)
+    kernels.points_along(np.zeros(3), np.zeros((1, 3)), np.zeros(1), rows32)
+    kernels.group_by_material(index, np.zeros(1, np.int8), np.zeros(1, np.int64), index.copy())
+    kernels.gather_rows(rows32, index, rows32.copy())
+    kernels.scatter_rows(rows8, index, rows8.copy())
+    _plane_coords(rows32, rows32)
+    # Embree's hits as open3d returns them (float32 ranges, uint32 triangles), one origin for all rays
+    f64, v3 = np.zeros(1), np.zeros((1, 3))
+    kernels.refine_hits(np.zeros(1, np.float32), np.zeros(1, np.uint32), v3, v3, v3, f64, f64.copy(), np.zeros(1, np.int64), v3.copy())
     kernels.add_noise_to_uint8(np.zeros(1, np.float32), np.frombuffer(bytes(2), "<u2"), np.zeros(1, np.float32), np.zeros(1, np.uint8))  # read-only draws, as render passes them
+
+
+_COMPILE_FIRST = (_warm_fresco, lambda: _warm_value_noise(np.float64), _warm_grid)
+_COMPILE_SECOND = (lambda: _warm_value_noise(np.float32), _warm_mosaic, _warm_rows_and_hits)
 
 
 def _vnoise_numpy(x, y, scale: float, salt: int) -> np.ndarray:
@@ -385,6 +412,22 @@ def _fbm(x, y, scales, weights, salt: int, contrast: float = 1.0) -> np.ndarray:
 
 def _uv(p, n):
     """Plane coordinates on a face: drop the dominant axis of its normal (walls: along, z)."""
+    u, v, ax, _ = _plane_coords(p, n)
+    return u, v, ax
+
+
+def _plane_coords(p, n):
+    """_uv and the side of the face (its normal's dominant component > 0), in one compiled pass
+    (kernels.plane_coords, the results of _uv_numpy and the side it implies)."""
+    p, n = np.ascontiguousarray(p), np.ascontiguousarray(n)
+    u, v = np.empty(len(p), p.dtype), np.empty(len(p), p.dtype)
+    ax, side = np.empty(len(p), np.int64), np.empty(len(p), np.bool_)
+    kernels.plane_coords(p, n, u, v, ax, side)
+    return u, v, ax, side
+
+
+def _uv_numpy(p, n):
+    """The numpy reference of _uv (finite normals: argmax takes the first of equal components)."""
     ax = np.argmax(np.abs(n), axis=1)
     u = np.where(ax == 0, p[:, 1], p[:, 0])
     v = np.where(ax == 2, p[:, 1], p[:, 2])
@@ -1787,10 +1830,9 @@ FRESCO_MOTTLE = ((0.05, 0.15, 0.5), (0.4, 0.35, 0.25), 2.0)  # the lime's noise:
 
 def _mat_fresco(sc, p, n, own):
     salt = _salt(sc.seed, "fresco")
-    u, z, ax = _uv(p, n)
+    u, z, ax, side = _plane_coords(p, n)
     z = z - sc._own_floor[own]
     # one key per wall face: owner room, axis and side, so that opposite walls differ
-    side = np.take_along_axis(n, ax[:, None], 1)[:, 0] > 0
     key = (own.astype(np.int64) + 1) * 8 + ax * 2 + side
     rgb, mottle = _fresco_paint(sc, u, z, key, salt)
     # reflectance 0.3-0.7 from the paint's lightness and the mottle

@@ -86,6 +86,7 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
     from drivers.sim.scene import build_scene
 
     started = time.monotonic()
+    compiling = compile_in_background()
     raw, truth = Path(raw_dir), Path(truth_dir)
     day_ids = [d["id"] for d in sim["days"]]
     rngs = _streams(sim["seed"], ["scene", "tracking", "markers", "intrinsics"] + [f"{d}/{k}" for d in day_ids for k in ("camera", "robot", "encoder", "imu", "tracking", "calibration")])
@@ -154,6 +155,8 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
             tracking.write_tracking(raw / "tracking" / f"{d}.csv", logged)
 
     rays.result()  # raises here if the distortion could not be inverted
+    for proc in compiling:
+        proc.join()  # its loops are in numba's cache now (a failed compile is redone, and raised, below)
     _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started)
     if tracking_on:
         markers = {m["id"]: m["centre"] for m in scene.markers}
@@ -288,6 +291,21 @@ def _plan_calibration(sim, day_index, scene, camera, T_scan_camera0, T_site_scan
 
 
 _SCENE = None  # the scene of the running campaign, inherited by forked workers
+
+
+def compile_in_background() -> list:
+    """Start two forked processes that compile the simulator's loops into numba's disk cache, half each,
+    while this one builds the scene and plans the campaign: on a fresh machine compiling them takes about
+    16 s on one core. Later runs only load them (1 s). Nothing is started without a cache folder."""
+    from drivers.sim import kernels
+    from drivers.sim.scene import compile_texture_loops
+
+    if not kernels.CACHED:
+        return []
+    procs = [multiprocessing.get_context("fork").Process(target=compile_texture_loops, args=(k,), daemon=True) for k in (0, 1)]
+    for proc in procs:
+        proc.start()
+    return procs
 
 
 def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) -> None:

@@ -742,3 +742,20 @@ def test_grid_cast_misses_only_what_slips_between_its_samples():
             assert np.array_equal(np.flatnonzero(grid.t != full.t), np.flatnonzero(on_plate))
         else:
             assert np.array_equal(grid.t, full.t) and np.array_equal(grid.prim >= len(base.triangles), on_plate)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_compiled_plane_coordinates_give_the_numpy_results(dtype):
+    """The textures' plane coordinates (kernels.plane_coords): numpy's argmax |n| (the first of equal
+    components, as on 45-degree faces), the two remaining coordinates and the face's side."""
+    from drivers.sim import scene as S
+
+    rng = np.random.default_rng(4)
+    n = np.vstack([unit(rng.normal(size=(5000, 3))), np.eye(3), -np.eye(3), unit([[1, 1, 0], [-1, 0, 1], [0, -1, -1], [1, -1, 1]])])
+    n = n.astype(dtype)
+    p = rng.uniform(-20, 20, (len(n), 3)).astype(dtype)
+    u, v, ax, side = S._plane_coords(p, n)
+    ru, rv, rax = S._uv_numpy(p, n)
+    assert u.dtype == ru.dtype == dtype and np.array_equal(ax, rax) and np.array_equal(u, ru) and np.array_equal(v, rv)
+    assert np.array_equal(side, n[np.arange(len(n)), rax] > 0)
+    assert set(np.unique(ax)) == {0, 1, 2}
