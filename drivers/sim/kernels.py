@@ -11,6 +11,7 @@ runs load them in about a second.
 """
 
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -37,6 +38,23 @@ def _cache_dir() -> str:
 numba.config.CACHE_DIR = _cache_dir()
 _CACHE = bool(numba.config.CACHE_DIR)
 CACHED = _CACHE  # compiled loops persist on disk (simulate.compile_in_background relies on it)
+
+
+def compiled_stamp() -> Path:
+    """A file in numba's cache folder that says every loop of this kernels.py (its size and time, as numba
+    keys its cache) has been compiled there by this numba and Python."""
+    st = os.stat(__file__)
+    key = f"{st.st_size}-{st.st_mtime_ns}-{numba.__version__}-{sys.version_info[0]}.{sys.version_info[1]}"
+    return Path(numba.config.CACHE_DIR) / f"scanflow-kernels-{key}.compiled"
+
+
+def mark_compiled() -> None:
+    """Write compiled_stamp() once the loops are compiled (or loaded) in the cache; best effort."""
+    if CACHED:
+        try:
+            compiled_stamp().touch()
+        except OSError:
+            pass
 
 _M32 = np.uint64(0xFFFFFFFF)  # numba widens uint32 products to 64 bits: mask back to uint32 wrap-around
 _P1, _P2 = np.uint64(0x9E3779B1), np.uint64(0x85EBCA77)

@@ -296,11 +296,12 @@ _SCENE = None  # the scene of the running campaign, inherited by forked workers
 def compile_in_background() -> list:
     """Start two forked processes that compile the simulator's loops into numba's disk cache, half each,
     while this one builds the scene and plans the campaign: on a fresh machine compiling them takes about
-    16 s on one core. Later runs only load them (1 s). Nothing is started without a cache folder."""
+    16 s on one core. Nothing is started without a cache folder, or once this kernels.py's loops are in the
+    cache (kernels.compiled_stamp): later runs only load them, in about a second."""
     from drivers.sim import kernels
     from drivers.sim.scene import compile_texture_loops
 
-    if not kernels.CACHED:
+    if not kernels.CACHED or kernels.compiled_stamp().exists():  # nothing to gain when they only load
         return []
     procs = [multiprocessing.get_context("fork").Process(target=compile_texture_loops, args=(k,), daemon=True) for k in (0, 1)]
     for proc in procs:
@@ -310,6 +311,7 @@ def compile_in_background() -> list:
 
 def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) -> None:
     """Scans, photos and calibration captures, independent of each other: run in ``workers`` processes."""
+    from drivers.sim import kernels
     from drivers.sim.scene import compile_texture_loops, set_ray_threads
 
     global _SCENE
@@ -322,6 +324,7 @@ def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) ->
     camera.pixel_rays()  # cached: computed once here, inherited by the forked workers
     scene.cast(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))  # and the ray-casting structure
     compile_texture_loops()  # and the compiled texture loops (whatever material the first triangle has)
+    kernels.mark_compiled()
     if workers > 1:
         with multiprocessing.get_context("fork").Pool(workers, initializer=set_ray_threads, initargs=(1,)) as pool:
             for done, name in enumerate(pool.imap(_run_task, jobs), 1):
