@@ -13,6 +13,7 @@ runs load them in about a second.
 import os
 import sys
 import tempfile
+import zlib
 from pathlib import Path
 
 import numba
@@ -41,10 +42,11 @@ CACHED = _CACHE  # compiled loops persist on disk (simulate.compile_in_backgroun
 
 
 def compiled_stamp() -> Path:
-    """A file in numba's cache folder that says every loop of this kernels.py (its size and time, as numba
-    keys its cache) has been compiled there by this numba and Python."""
+    """A file in numba's cache folder that says every loop of this kernels.py (its path, size and time, as
+    numba keys its cache) has been compiled there by this numba and Python."""
     st = os.stat(__file__)
-    key = f"{st.st_size}-{st.st_mtime_ns}-{numba.__version__}-{sys.version_info[0]}.{sys.version_info[1]}"
+    where = zlib.crc32(os.path.abspath(__file__).encode())
+    key = f"{where:08x}-{st.st_size}-{st.st_mtime_ns}-{numba.__version__}-{sys.version_info[0]}.{sys.version_info[1]}"
     return Path(numba.config.CACHE_DIR) / f"scanflow-kernels-{key}.compiled"
 
 
