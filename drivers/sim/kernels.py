@@ -362,12 +362,14 @@ def _tessera_class(row, col, k, px, py, noise, salt, motifs, motif_start, cuts):
 
 @numba.njit(boundscheck=False, nogil=True, cache=_CACHE)
 def grid_from_samples(
-    width, rows, ring, origin, dirs, c_t, c_prim, c_normal, group, normals, plane, edge_n, edge_c, margin, t, prim, normal, todo
+    width, rows, keep0, keep1, ring, origin, dirs, c_t, c_prim, c_normal, group, normals, plane, edge_n, edge_c, margin,
+    t, prim, normal, todo,
 ):
-    """An image block's first hits from the hits of its even rows' even columns (Scene.cast_grid documents
-    the rule). ``dirs`` (rows * width, 3) the block's rays, row-major, from one ``origin``; c_* the hits of
-    the samples, (ceil(rows / 2) * ceil(width / 2)) row-major. Writes t, prim, normal of every pixel it
-    can decide and returns how many pixel indices it wrote into ``todo``: the pixels to cast for real."""
+    """The first hits of an image block's rows keep0 to keep1 from the hits of the block's even rows' even
+    columns (Scene.cast_grid documents the rule). ``dirs`` (rows * width, 3) the block's rays, row-major,
+    from one ``origin``; c_* the hits of the samples, (ceil(rows / 2) * ceil(width / 2)) row-major. Writes
+    t, prim, normal ((keep1 - keep0) * width) of every kept pixel it can decide and returns how many it
+    wrote into ``todo``, as indices into the block: the pixels to cast for real."""
     hc, wc = (rows + 1) // 2, (width + 1) // 2
     # per sample: its surface (-1: a miss), and whether every sample within ``ring`` of it is on that surface
     # (-1 where that window leaves the block); a pixel's window is the union of its block corners' windows
@@ -391,15 +393,16 @@ def grid_from_samples(
             if same:
                 uniform[a * wc + b] = gs
     n_todo = 0
-    for r in range(rows):
+    for r in range(keep0, keep1):
         r0, odd_r = r // 2, r % 2
         for c in range(width):
-            i = r * width + c
+            i = r * width + c  # in the block (dirs, todo)
+            j = i - keep0 * width  # in the kept rows (t, prim, normal)
             c0, odd_c = c // 2, c % 2
             if odd_r == 0 and odd_c == 0:  # a sample
                 s = r0 * wc + c0
-                t[i], prim[i] = c_t[s], c_prim[s]
-                normal[i, 0], normal[i, 1], normal[i, 2] = c_normal[s, 0], c_normal[s, 1], c_normal[s, 2]
+                t[j], prim[j] = c_t[s], c_prim[s]
+                normal[j, 0], normal[j, 1], normal[j, 2] = c_normal[s, 0], c_normal[s, 1], c_normal[s, 2]
                 continue
             found = False
             if r0 + odd_r < hc and c0 + odd_c < wc:
@@ -425,10 +428,10 @@ def grid_from_samples(
                                 break
                         if inside:
                             found = True
-                            t[i], prim[i] = tr, p
+                            t[j], prim[j] = tr, p
                             if den > 0:
                                 n0, n1, n2 = -n0, -n1, -n2
-                            normal[i, 0], normal[i, 1], normal[i, 2] = n0, n1, n2
+                            normal[j, 0], normal[j, 1], normal[j, 2] = n0, n1, n2
                             break
             if not found:
                 todo[n_todo] = i

@@ -339,7 +339,7 @@ def _warm_mosaic():
 def _warm_grid():
     f64, i64, v3 = np.zeros(1), np.zeros(1, np.int64), np.zeros((1, 3))
     kernels.grid_from_samples(
-        1, 1, GRID_RING, np.zeros(3), v3, f64, i64, v3, i64, v3, f64, np.zeros((1, 3, 3)), v3, GRID_EDGE_MARGIN_M,
+        1, 1, 0, 1, GRID_RING, np.zeros(3), v3, f64, i64, v3, i64, v3, f64, np.zeros((1, 3, 3)), v3, GRID_EDGE_MARGIN_M,
         f64.copy(), i64.copy(), v3.copy(), i64.copy(),
     )  # fmt: skip
 
@@ -703,18 +703,18 @@ class Scene:
         samples = _c_writable(dirs.reshape(h, width, 3)[0::2, 0::2].reshape(-1, 3))
         s = self.cast(origin[None], samples)
         del samples
-        n = h * width
+        n = (r1 - r0) * width  # only the kept rows are decided; the others are context
         t, prim, normal = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
         todo = np.empty(n, np.int64)
         n_todo = kernels.grid_from_samples(
-            width, h, GRID_RING, origin, dirs, s.t, s.prim, s.normal, self._group, self.normals, self._plane,
+            width, h, r0, r1, GRID_RING, origin, dirs, s.t, s.prim, s.normal, self._group, self.normals, self._plane,
             self._edge_n, self._edge_c, GRID_EDGE_MARGIN_M, t, prim, normal, todo,
         )  # fmt: skip
         todo = todo[:n_todo]
         c = self.cast(origin[None], dirs[todo])
+        todo -= r0 * width
         t[todo], prim[todo], normal[todo] = c.t, c.prim, c.normal
-        keep = slice(r0 * width, r1 * width)
-        return Hits(t[keep], prim[keep], normal[keep], rays=(np.broadcast_to(origin, (len(t[keep]), 3)), dirs[keep]))
+        return Hits(t, prim, normal, rays=(np.broadcast_to(origin, (n, 3)), dirs[r0 * width : r1 * width]))
 
     def _refine(self, t_hit, prim_hit, o, d) -> Hits:
         """Embree's float32 ranges recomputed in float64 on the hit triangle's plane (compiled loop
