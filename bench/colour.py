@@ -25,10 +25,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from drivers.sim import camera as simcam  # noqa: E402
-from drivers.sim.scanner import ScannerSpec, simulate_scan  # noqa: E402
-from drivers.sim.scene import build_scene  # noqa: E402
-from drivers.sim.simulate import mount_transform, robot_pose  # noqa: E402
+from simulator import camera as simcam  # noqa: E402
+from simulator.scanner import ScannerSpec, simulate_scan  # noqa: E402
+from simulator.scene import build_scene  # noqa: E402
+from simulator.simulate import mount_transform, robot_pose  # noqa: E402
 from scanflow import se3  # noqa: E402
 from scanflow.config import load_site  # noqa: E402
 from scanflow.scan import Scan  # noqa: E402

@@ -54,9 +54,9 @@ def _icp_3dtk() -> dict:
 def _icp_1m() -> dict:
     import numpy as np
 
-    from drivers.sim.scanner import ScannerSpec, simulate_scan
-    from drivers.sim.scene import build_scene
-    from drivers.sim.simulate import mount_transform, robot_pose
+    from simulator.scanner import ScannerSpec, simulate_scan
+    from simulator.scene import build_scene
+    from simulator.simulate import mount_transform, robot_pose
     from scanflow import se3
     from scanflow.config import load_site
     from scanflow.icp import IcpParams, register_pair

@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 CHILD = """
 import json, sys, time, resource
 from scanflow.config import load_site
-from drivers.sim.simulate import simulate_campaign
+from simulator.simulate import simulate_campaign
 cfg = load_site(sys.argv[1])
 t = time.monotonic()
 summary = simulate_campaign(cfg["simulation"], sys.argv[2] + "/raw", sys.argv[2] + "/truth", workers=int(sys.argv[3]))
@@ -60,8 +60,8 @@ PHOTO_PROBE = """
 import time, numpy as np
 from scanflow.config import load_site
 from scanflow.odometry import mount_transform, robot_pose
-from drivers.sim import camera as cam, scene as scn
-from drivers.sim.simulate import single_threaded_blas
+from simulator import camera as cam, scene as scn
+from simulator.simulate import single_threaded_blas
 sim = load_site("config/sites/demo.yaml")["simulation"]
 scene = scn.build_scene(sim["scene"], seed=sim["seed"])
 scn.compile_texture_loops()

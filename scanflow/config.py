@@ -134,8 +134,8 @@ def _fill_stage_defaults(config: dict, path: Path) -> None:
 
 
 def _derive_simulated_days(config: dict, path: Path) -> None:
-    """A simulated site's days come from its simulation block (drivers/sim/plan.py)."""
-    from drivers.sim.plan import derive_camera, derive_days, derive_robot
+    """A simulated site's days come from its simulation block (scanflow/simulated_layout.py)."""
+    from scanflow.simulated_layout import derive_camera, derive_days, derive_robot
 
     for key in ("days", "camera", "robot"):
         if key in config:

@@ -37,7 +37,7 @@ RULE_SECTIONS = {"import_scan": "import", "import_calibration": "import", "globa
 # The workflow's own files, deposited so that the run can be repeated from the bag alone.
 WORKFLOW_FILES = ("Snakefile", "Containerfile", "pyproject.toml", "requirements.lock", "viewer/package.json",
                   "viewer/package-lock.json")
-WORKFLOW_FOLDERS = ("stages", "scanflow", "drivers", "envs", "config/schema", "profiles", "viewer/template")
+WORKFLOW_FOLDERS = ("stages", "scanflow", "drivers", "simulator", "envs", "config/schema", "profiles", "viewer/template")
 
 
 def workflow_entries(basedir: Path) -> list[tuple[str, str]]:

@@ -1,4 +1,4 @@
-"""simulate: write a simulated campaign's raw sensor files and its ground truth (drivers/sim).
+"""simulate: write a simulated campaign's raw sensor files and its ground truth (simulator).
 
 Raw files go to ``results/<site>/raw/`` (what a robot would bring home), ground truth to
 ``results/<site>/truth/`` (read only by the evaluate stage).
@@ -7,7 +7,7 @@ Raw files go to ``results/<site>/raw/`` (what a robot would bring home), ground 
 import argparse
 from pathlib import Path
 
-from drivers.sim.simulate import simulate_campaign
+from simulator.simulate import simulate_campaign
 from scanflow.config import load_site
 from scanflow.errors import ScanflowError
 from scanflow.stage import main

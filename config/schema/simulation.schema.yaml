@@ -1,7 +1,7 @@
 $schema: "https://json-schema.org/draft/2020-12/schema"
 title: scanflow simulated campaign (the `simulation` block of a site config)
 description: >
-  A deterministic simulated robotic campaign (drivers/sim). The `simulate` rule writes raw sensor files
+  A deterministic simulated robotic campaign (simulator). The `simulate` rule writes raw sensor files
   to results/<site>/raw/ and ground truth to results/<site>/truth/; the site's days, scans, photos,
   logs and calibration captures are derived from this block (docs/simulation.md).
 type: object
@@ -127,7 +127,7 @@ $defs:
     type: object
     additionalProperties: false
     required: [rooms]
-    description: The interior, built by drivers/sim/scene.py (docs/simulation.md).
+    description: The interior, built by simulator/scene.py (docs/simulation.md).
     properties:
       wall_thickness_m: {type: number, exclusiveMinimum: 0, default: 0.3}
       rooms:

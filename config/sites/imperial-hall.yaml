@@ -55,7 +55,7 @@ simulation:
       - {type: cabinet, at: [15.0, 17.5], size: [2.0, 0.6, 1.0], yaw_deg: 0}
     markers:
       # 15 cm targets at 2.2-3.8 m on the pilasters of the long walls (their faces stand 0.12 m proud)
-      # and on the end walls; every scan position sees at least 14 of them (tests/sim/test_presets.py)
+      # and on the end walls; every scan position sees at least 14 of them (tests/simulator/test_presets.py)
       - {id: M01, at: [2.5, 0.12, 2.4], normal: [0, 1, 0], radius_m: 0.075}
       - {id: M02, at: [12.5, 0.12, 3.6], normal: [0, 1, 0], radius_m: 0.075}
       - {id: M03, at: [17.5, 0.12, 2.6], normal: [0, 1, 0], radius_m: 0.075}

@@ -67,7 +67,7 @@ wildcard_constraints:
 
 SIMULATED = "simulation" in config
 if SIMULATED:
-    from drivers.sim.plan import raw_files, truth_files
+    from scanflow.simulated_layout import raw_files, truth_files
 
     SIM_RAW_FILES = raw_files(config["days"], config["camera"])
     SIM_TRUTH_FILES = truth_files(
@@ -332,7 +332,7 @@ def floorplan_inputs(wildcards):
 
 def _deposit_raw_names():
     """Every raw file the site config names, relative to its raw folder: what the robot brought home."""
-    from drivers.sim.plan import raw_files as named_raw_files
+    from scanflow.simulated_layout import raw_files as named_raw_files
 
     names = set(named_raw_files(config["days"], CAMERA))
     names |= {s["pose"]["file"] for s in SCANS.values() if "pose" in s}

@@ -10,7 +10,7 @@ import pytest
 from PIL import ExifTags, Image, ImageFile
 
 from drivers import head_angles, photo
-from drivers.sim import camera as C
+from simulator import camera as C
 from scanflow.errors import DriverError
 
 PJLAB = "pjlab_lidar_camera_pair"

@@ -415,7 +415,7 @@ def _image(h=24, w=32):
 
 
 def make_jpeg(d):
-    from drivers.sim import camera as C
+    from simulator import camera as C
 
     path = d / "scan000_00.jpg"
     C.write_jpeg(path, _image(), time_iso="2025-06-14T09:41:07.25+02:00", focal_mm=18.0)

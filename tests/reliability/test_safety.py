@@ -39,7 +39,7 @@ SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
 SCHEMA_DIR = REPO / "config" / "schema"
 SITE_SCHEMA = SCHEMA_DIR / "site.schema.yaml"
 RULE_FILES = [REPO / "Snakefile"] + sorted((REPO / "stages" / "rules").glob("*.smk"))
-CODE_FILES = sorted(p for d in ("scanflow", "stages", "drivers") for p in (REPO / d).rglob("*.py")
+CODE_FILES = sorted(p for d in ("scanflow", "stages", "drivers", "simulator") for p in (REPO / d).rglob("*.py")
                     if "__pycache__" not in p.parts)  # fmt: skip
 LOG_DRIVERS = {"wheels": "wheels", "imu": "imu", "stops": "scan-stops", "head_angles": "head-angles",
                "tracking": "tracking", "markers": "markers"}  # fmt: skip

@@ -13,7 +13,7 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from drivers import csv_log, scan_stops
-from drivers.sim import tracking as sim_tracking
+from simulator import tracking as sim_tracking
 from scanflow import se3
 from scanflow.errors import ScanflowError
 from scanflow.markers import DetectParams, MatchParams, detect_blobs, match_markers

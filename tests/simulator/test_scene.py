@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.sim.scene import MAT, build_scene, chessboard_corners
+from simulator.scene import MAT, build_scene, chessboard_corners
 from scanflow import se3
 
 ROOM = {"id": "r", "x": [0.0, 6.0], "y": [0.0, 4.0], "height_m": 3.0}
@@ -514,9 +514,9 @@ def test_twelve_room_scene_casts_a_million_rays():
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_compiled_value_noise_gives_the_numpy_bits(dtype):
-    """The textures' value noise runs as a compiled loop (drivers/sim/kernels.py); it must give the bits of
+    """The textures' value noise runs as a compiled loop (simulator/kernels.py); it must give the bits of
     the numpy version, over spread points (hashes per point) and dense ones (lattice tables), negatives too."""
-    from drivers.sim import scene as S
+    from simulator import scene as S
 
     rng = np.random.default_rng(5)
     spread = rng.uniform(-60, 60, (2, 50_000)).astype(dtype)  # far more cells than points: hashed per point
@@ -537,7 +537,7 @@ def test_compiled_fresco_paint_gives_the_numpy_bits(two_rooms):
     """The fresco walls are painted by a compiled loop (kernels.fresco_paint) that keeps what is constant on
     a panel from the previous point; it must give the bits of the numpy version, for points in image order
     (runs of one panel), shuffled (a new panel at nearly every point) and few (no lattice tables)."""
-    from drivers.sim import scene as S
+    from simulator import scene as S
 
     scene = two_rooms
     # a 400 x 300 "photo" from room A's middle, looking at its -y wall: rows of points along the wall
@@ -604,7 +604,7 @@ def test_compiled_grouping_and_ray_points_give_the_numpy_results():
     """Scene.surface groups points by material with a compiled counting sort (kernels.group_by_material):
     the order of a stable argsort, misses left out; camera._shade forms the hit points with
     kernels.points_along: the bits of numpy's (origin + d t) in float64, then float32."""
-    from drivers.sim import kernels
+    from simulator import kernels
 
     rng = np.random.default_rng(8)
     material = rng.integers(0, 9, 500).astype(np.int8)
@@ -630,7 +630,7 @@ def test_compiled_mosaic_gives_the_numpy_bits():
     """The mosaic floors are painted by compiled loops (kernels.mosaic_centres, mosaic_paint) that keep
     a tessera's class from the previous point; they must give the bits of the numpy version over a room
     with every kind of motif (rings, discs, a frame, meander and wave bands), in image order and shuffled."""
-    from drivers.sim import scene as S
+    from simulator import scene as S
 
     room = {"id": "hall", "x": [0, 7], "y": [0, 5], "height_m": 3.0, "floor": "mosaic"}
     seed = next(s for s in range(200) if all(build_scene({"rooms": [room]}, seed=s)._params[0]["motifs"][k] for k in ("rings", "discs", "frame", "meanders", "waves")))
@@ -677,8 +677,8 @@ def test_grid_cast_gives_the_hits_of_casting_every_ray():
     solved on the samples' surface) gives cast()'s ranges and normals to the bit, and triangles of the same
     surface, for a demo scan position's photos all round: walls, columns, the chandelier, doors, mosaics.
     A block with GRID_CONTEXT rows around its kept rows decides them as the whole image does."""
-    from drivers.sim import camera as cam
-    from drivers.sim.scene import GRID_CONTEXT
+    from simulator import camera as cam
+    from simulator.scene import GRID_CONTEXT
     from scanflow.odometry import mount_transform, robot_pose
 
     scene, sim = _demo_scene()
@@ -714,8 +714,8 @@ def test_grid_cast_misses_only_what_slips_between_its_samples():
     """The rule's limit, as its docstring states it: a plate narrower than the samples' spacing, seen only
     by an odd row's odd column, is missed by cast_grid (cast() sees it); a plate three pixels wide is
     found, with the same hits as cast() all round it."""
-    from drivers.sim import camera as cam
-    from drivers.sim.scene import Scene
+    from simulator import camera as cam
+    from simulator.scene import Scene
 
     base = build_scene({"rooms": [ROOM]}, seed=1)
     camera = cam.Camera.from_dslr(400, dist=(0.0, 0.0, 0.0, 0.0, 0.0))
@@ -748,7 +748,7 @@ def test_grid_cast_misses_only_what_slips_between_its_samples():
 def test_compiled_plane_coordinates_give_the_numpy_results(dtype):
     """The textures' plane coordinates (kernels.plane_coords): numpy's argmax |n| (the first of equal
     components, as on 45-degree faces), the two remaining coordinates and the face's side."""
-    from drivers.sim import scene as S
+    from simulator import scene as S
 
     rng = np.random.default_rng(4)
     n = np.vstack([unit(rng.normal(size=(5000, 3))), np.eye(3), -np.eye(3), unit([[1, 1, 0], [-1, 0, 1], [0, -1, -1], [1, -1, 1]])])

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from drivers import head_angles, read_scan_file, scan_stops
-from drivers.sim.plan import raw_files, truth_files
-from drivers.sim.simulate import simulate_campaign
+from scanflow.simulated_layout import raw_files, truth_files
+from simulator.simulate import simulate_campaign
 from scanflow import se3
 from scanflow.config import load_site
 

@@ -1,7 +1,7 @@
 """A picture of a simulated campaign: the scene from above with the scan positions, the robot's true
 path and its odometry (wheels alone, wheels + IMU), one reflectance panorama and one photo.
 
-    python -m drivers.sim.overview config/sites/demo.yaml results/demo docs/img/simulation-demo.png
+    python -m simulator.overview config/sites/demo.yaml results/demo docs/img/simulation-demo.png
 
 Reads the simulator's own truth (paths) beside the raw data; it is a documentation tool, not a stage.
 """
@@ -19,9 +19,9 @@ import numpy as np  # noqa: E402
 
 from drivers import imu, read_scan_file, wheels  # noqa: E402
 from drivers.csv_log import read_log  # noqa: E402
-from drivers.sim.scene import build_scene  # noqa: E402
 from scanflow.config import load_site  # noqa: E402
 from scanflow.odometry import integrate_wheels  # noqa: E402
+from simulator.scene import build_scene  # noqa: E402
 
 DAY_COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 

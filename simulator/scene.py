@@ -31,7 +31,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from drivers.sim import kernels
+from simulator import kernels
 
 # Material indices are positions in this tuple (Scene.materials); other modules may rely on the names.
 # fmt: off
@@ -690,7 +690,7 @@ class Scene:
         block's sample triangles more than GRID_EDGE_MARGIN_M inside the edges and not at a grazing
         angle. Edges, silhouettes, misses and the block's border are cast. So the result differs from
         cast() only where an object slips between the samples all round, one narrower than about two
-        pixels; none of the demo's 72 M photo pixels did (tests/sim/test_scene.py). A block cut from an
+        pixels; none of the demo's 72 M photo pixels did (tests/simulator/test_scene.py). A block cut from an
         image needs GRID_CONTEXT rows of it on each side of the kept rows to decide them as the whole
         image would."""
         origin = np.asarray(origin, np.float64).reshape(3)

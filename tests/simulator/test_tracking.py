@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from drivers import tracking_log
-from drivers.sim import tracking
+from simulator import tracking
 from scanflow import se3
 
 WINDOWS = np.array([[0.0, 4.0, 2.5], [0.0, 8.0, 2.5]])  # in the west wall

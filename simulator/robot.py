@@ -1,6 +1,6 @@
 """The robot: routes through doors, differential-drive motion, wheel-encoder and IMU logs.
 
-Frames (drivers/sim/__init__.py): site frame z up; robot x forward, y left, z up; yaw about +z,
+Frames (simulator/__init__.py): site frame z up; robot x forward, y left, z up; yaw about +z,
 counter-clockwise seen from above, so the right wheel runs faster in a left turn. Time starts at 0 at
 the day's start. The scene is passed in as plain structures (``rooms``, ``doors``), never imported.
 
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from drivers import csv_log, imu as imu_driver, scan_stops as stops_driver, wheels as wheels_driver
-from drivers.sim import params_from_dict
+from simulator import params_from_dict
 
 DOOR_CLEARANCE_M = 0.6
 _TOL = 1e-9

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers.sim import robot
-from drivers.sim.scanner import ScannerSpec, ray_grid
-from drivers.sim.scene import MAT, build_scene
-from drivers.sim.simulate import mount_transform, robot_pose
+from simulator import robot
+from simulator.scanner import ScannerSpec, ray_grid
+from simulator.scene import MAT, build_scene
+from simulator.simulate import mount_transform, robot_pose
 from scanflow.config import load_site
 
 REPO = Path(__file__).resolve().parents[2]

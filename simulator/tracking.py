@@ -22,7 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers import csv_log, tracking_log as tracking_driver
-from drivers.sim import params_from_dict
+from simulator import params_from_dict
 from scanflow import se3
 
 

@@ -20,13 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from drivers.csv_log import write_log
-from drivers.sim import camera as cam
-from drivers.sim import robot, tracking
-from drivers.sim.plan import capture_ids, day_date
-from drivers.sim.scanner import ScannerSpec, ray_grid, simulate_scan, write_e57
 from scanflow import se3
 from scanflow.files import atomic_path, write_json
 from scanflow.odometry import mount_transform, robot_pose  # the same robot and mount the odometry stage assumes
+from scanflow.simulated_layout import capture_ids, day_date
+from simulator import camera as cam
+from simulator import robot, tracking
+from simulator.scanner import ScannerSpec, ray_grid, simulate_scan, write_e57
 
 log = logging.getLogger("scanflow.simulate")
 
@@ -83,7 +83,7 @@ def single_threaded_blas():
 
 
 def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
-    from drivers.sim.scene import build_scene
+    from simulator.scene import build_scene
 
     started = time.monotonic()
     compiling = compile_in_background()
@@ -298,8 +298,8 @@ def compile_in_background() -> list:
     while this one builds the scene and plans the campaign: on a fresh machine compiling them takes about
     16 s on one core. Nothing is started without a cache folder, or once this kernels.py's loops are in the
     cache (kernels.compiled_stamp): later runs only load them, in about a second."""
-    from drivers.sim import kernels
-    from drivers.sim.scene import compile_texture_loops
+    from simulator import kernels
+    from simulator.scene import compile_texture_loops
 
     if not kernels.CACHED or kernels.compiled_stamp().exists():  # nothing to gain when they only load
         return []
@@ -311,8 +311,8 @@ def compile_in_background() -> list:
 
 def _run_tasks(tasks, scene, spec, camera, sim, raw, truth, workers, started) -> None:
     """Scans, photos and calibration captures, independent of each other: run in ``workers`` processes."""
-    from drivers.sim import kernels
-    from drivers.sim.scene import compile_texture_loops, set_ray_threads
+    from simulator import kernels
+    from simulator.scene import compile_texture_loops, set_ray_threads
 
     global _SCENE
     _SCENE = scene
@@ -410,7 +410,7 @@ def _board_box(camera, T_site_camera, board: dict, margin_px: float = 4.0):
 def _board_outline(board: dict, margin_share: float = 0.0) -> np.ndarray:
     """Inner corners plus the four outer corners of the squares, moved out by ``margin_share`` of the
     white margin around them (detectors need some of it in view), in the site frame."""
-    from drivers.sim.scene import chessboard_corners
+    from simulator.scene import chessboard_corners
 
     T = np.asarray(board["T_site_board"], dtype=float)
     corners = chessboard_corners({**board, "T_site_board": T})  # an array pose: a board built here, not validated again

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from drivers import read_scan_file
-from drivers.sim.scanner import ScannerSpec, ray_grid, simulate_scan, write_e57
-from drivers.sim.scene import build_scene
+from simulator.scanner import ScannerSpec, ray_grid, simulate_scan, write_e57
+from simulator.scene import build_scene
 from scanflow import se3
 
 ROOM = {"rooms": [{"id": "r", "x": [0, 6], "y": [0, 4], "height_m": 3.0, "ceiling": "flat", "floor": "mosaic", "walls": "fresco"}]}

@@ -1,7 +1,7 @@
 """The simulated camera: distortion model against OpenCV and COLMAP, a rendered target on its predicted
 pixel, visibility truth, the head-angle chain, JPEG determinism and render speed.
 
-The scene is a tiny stand-in for drivers.sim.scene (same protocol): a box room with a dark procedural
+The scene is a tiny stand-in for simulator.scene (same protocol): a box room with a dark procedural
 colour and optional extra meshes (a bright sphere, an occluder), ray cast by Open3D.
 """
 
@@ -16,7 +16,7 @@ import open3d as o3d
 import pytest
 
 from drivers import photo
-from drivers.sim import camera as C
+from simulator import camera as C
 from scanflow import se3
 
 
@@ -273,7 +273,7 @@ def test_sensor_noise_is_gaussian_and_rounded_as_numpy_would():
     """The photo noise: 16-bit draws looked up in the normal's quantiles, added, rounded (half to even)
     and clipped in one compiled pass, with numpy's result on values at halves and out of range; the
     draws are Gaussian (mean, sigma, kurtosis, tails)."""
-    from drivers.sim import kernels
+    from simulator import kernels
 
     table = C._normal_quantiles()
     assert table.dtype == np.float32 and len(table) == 1 << 16

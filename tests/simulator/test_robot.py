@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from drivers import imu as imu_driver, scan_stops, wheels
-from drivers.sim import robot
+from simulator import robot
 from scanflow import odometry
 
 # Three rooms with 0.2 m walls: A in the middle of an L, B east of A, C north of A; no door B-C.

@@ -1,5 +1,12 @@
-"""What a simulated campaign will write, known before anything is simulated: the site's days with
-their scans, photos, logs and calibration captures, in the raw layout of docs/simulation.md.
+"""The raw layout of a simulated site: what its campaign will write, known before anything is simulated
+(the site's days with their scans, photos, logs and calibration captures; docs/simulation.md).
+
+This is the whole interface between the workflow and the simulator (the top-level ``simulator``
+package, which scanflow never imports):
+- the config loader turns a site's ``simulation`` block into the ``days``, ``camera`` and ``robot``
+  sections every site has (``derive_days``, ``derive_camera``, ``derive_robot``);
+- the ``simulate`` rule declares ``raw_files`` and ``truth_files`` as its outputs;
+- the simulator writes exactly those files, naming captures and dates with ``capture_ids`` and ``day_date``.
 
 Pure and cheap (no geometry): the workflow derives its DAG from it when it reads the site config.
 """

@@ -17,11 +17,11 @@ from scipy.spatial.transform import Rotation
 
 from drivers import head_angles as head_angle_log
 from drivers.csv_log import write_log
-from drivers.sim import kernels
-from drivers.sim.scene import GRID_CONTEXT
 from scanflow import se3
 from scanflow.camera import DEFAULT_DIST, MAX_SIDE_PX, SENSOR_MM, Camera, T_scan_camera_at  # noqa: F401  (re-exported)
 from scanflow.files import atomic_path
+from simulator import kernels
+from simulator.scene import GRID_CONTEXT
 
 SKY_RGB = (200, 222, 245)  # pale blue where a ray leaves the scene (windows, open roof)
 REMOUNT_JITTER_M = 0.005  # per-day remount error of the camera on the head (SENSORS.md: recalibrated daily)
