@@ -7,7 +7,7 @@ SITE ?= demo
 ARGS ?=
 export SCANFLOW_DATA ?= $(abspath ../shared/data)
 
-.PHONY: setup system-deps demo run test lint clean
+.PHONY: setup system-deps demo run test test-slow test-all lint clean
 
 setup: system-deps $(VENV)/.installed viewer/node_modules/.installed
 
@@ -46,8 +46,17 @@ run: setup
 	$(BIN)/python -m scanflow.config config/sites/$(SITE).yaml
 	$(BIN)/snakemake --configfile config/sites/$(SITE).yaml $(ARGS)
 
-# The 25 slowest tests are listed at the end: the suite's time is watched (CI's 30-minute target).
+# `make test`: the fast suite a newcomer runs (target: 12 minutes after set-up on 2 cores). Markers decide
+# what is slow (pyproject.toml), so a test keeps living beside the code it tests. `make test-slow` runs
+# the rest (SLURM, the stage image, kill-and-resume, determinism, fuzzing, the big simulated sites);
+# `make test-all` runs both in one session. The 25 slowest tests are listed at the end: the time is watched.
 test: setup
+	$(BIN)/pytest -m "not slow" --durations=25
+
+test-slow: setup
+	$(BIN)/pytest -m slow --durations=25
+
+test-all: setup
 	$(BIN)/pytest --durations=25
 
 lint: setup

@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[2]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
 SITE = "tiny"
 TIMEOUT_S = 900  # the SLURM run of tiny takes about a minute here; a stuck status check must not hang CI
-pytestmark = pytest.mark.workflow
+pytestmark = [pytest.mark.workflow, pytest.mark.slow]
 
 SKIPPED_DIRS = {"logs", "benchmarks", ".snakemake"}
 # Measured durations inside the outputs (JSON keys): they differ between any two runs.
@@ -220,13 +220,11 @@ def _jobs_run(log: str) -> int:
     return sum(int(n) for rule, n in counts.items() if rule not in ("total", "all"))
 
 
-def test_tiny_through_slurm_matches_local(slurm_cluster, tmp_path):
-    local_dir, slurm_dir = tmp_path / "local", tmp_path / "slurm"
-    local_dir.mkdir()
+def test_tiny_through_slurm_matches_local(slurm_cluster, tiny_reference, tmp_path):
+    # the local run is the session's plain run of tiny (tests/conftest.py), made with the same command
+    local_dir, local_log, local_s = tiny_reference.work, tiny_reference.log, tiny_reference.seconds
+    slurm_dir = tmp_path / "slurm"
     slurm_dir.mkdir()
-
-    local, local_s = _snakemake(slurm_cluster.env, local_dir, "--cores", "2")
-    assert local.returncode == 0, local.stderr[-3000:]
 
     slurm, slurm_s = _snakemake(
         slurm_cluster.env, slurm_dir, "--workflow-profile", str(REPO / "profiles" / "slurm"),
@@ -241,7 +239,7 @@ def test_tiny_through_slurm_matches_local(slurm_cluster, tmp_path):
 
     # The jobs really went through SLURM: per job Snakemake ran, one sbatch submission, one job that
     # slurmctld saw end with exit code 0 and one SLURM log; nothing but the target `all` ran locally.
-    jobs = _jobs_run(local.stdout + local.stderr)
+    jobs = _jobs_run(local_log)
     assert jobs >= 20 and _jobs_run(log) == jobs
     submitted = set(re.findall(r"has been submitted with SLURM jobid (\d+)", log))
     assert len(submitted) == jobs, log[-3000:]

@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[2]
 SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
 SIF = REPO / "results" / "images" / "scanflow-stage.sif"
 TOOLS_APPTAINER = Path(os.environ.get("SCANFLOW_TOOLS", "/opt/scanflow-tools")) / "apptainer" / "bin" / "apptainer"
-pytestmark = pytest.mark.workflow
+pytestmark = [pytest.mark.workflow, pytest.mark.slow]
 
 # Left out of the comparison: what records when and how a run ran, not what it computed.
 SKIPPED_FOLDERS = ("logs/", "benchmarks/")
@@ -224,11 +224,11 @@ def started_jobs(proc) -> list[str]:
     return [h for h in heads if h != "all"]
 
 
-def test_tiny_site_in_the_stage_image_gives_the_same_outputs(tmp_path, stage_image):
+def test_tiny_site_in_the_stage_image_gives_the_same_outputs(tmp_path, stage_image, tiny_reference):
     binary, sif = stage_image
-    plain_dir, image_dir = tmp_path / "plain", tmp_path / "apptainer"
-    plain, plain_s = run(plain_dir)
-    assert plain.returncode == 0, plain.stderr[-3000:]
+    # the plain run is the session's run of tiny (tests/conftest.py), made with the same command
+    plain_dir, plain_log, plain_s = tiny_reference.work, tiny_reference.log, tiny_reference.seconds
+    image_dir = tmp_path / "apptainer"
 
     env = dict(os.environ, APPTAINER_DROP_CAPS="CAP_SYS_RESOURCE",
                PATH=f"{binary.parent}{os.pathsep}{os.environ['PATH']}")  # fmt: skip
@@ -245,7 +245,7 @@ def test_tiny_site_in_the_stage_image_gives_the_same_outputs(tmp_path, stage_ima
     activated = [ln for ln in output if ln.startswith("Activating singularity image")]
     assert len(jobs) >= 30 and len(activated) == len(jobs), (len(jobs), len(activated))
     assert set(activated) == {f"Activating singularity image {sif}"}
-    assert "Activating singularity" not in plain.stdout + plain.stderr
+    assert "Activating singularity" not in plain_log
     # ... and recorded the image as each output's software stack
     records = job_records(image_dir)
     assert records and {r.get("container_img_url") for r in records.values()} == {str(sif)}

@@ -1,15 +1,11 @@
-"""One clean run of the tiny site per test session: the reference of the determinism and kill-resume tests."""
+"""The reference of the determinism and kill-resume tests: the session's clean run of the tiny site."""
 
-import sys
 from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _runs import run_tiny  # noqa: E402
-
 
 @pytest.fixture(scope="session")
-def clean_tiny(tmp_path_factory) -> Path:
-    """results/tiny/ of an uninterrupted run in a scratch directory."""
-    return run_tiny(tmp_path_factory.mktemp("clean-tiny"))
+def clean_tiny(tiny_reference) -> Path:
+    """results/tiny/ of an uninterrupted run in a scratch directory (tests/conftest.py's tiny_reference)."""
+    return tiny_reference.results

@@ -12,7 +12,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from _runs import MANIFESTS, TIMED_FILES, compare_runs, files, run_tiny  # noqa: E402
 
-pytestmark = pytest.mark.workflow
+pytestmark = [pytest.mark.workflow, pytest.mark.slow]
 
 
 def test_two_clean_runs_of_tiny_give_the_same_outputs(clean_tiny, tmp_path):

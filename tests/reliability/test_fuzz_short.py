@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("atheris", reason="atheris is a dev dependency (pip install -e .[dev])")
+pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 TARGETS = ("laz", "e57", "photo-jpeg", "ptx")

@@ -30,7 +30,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from _runs import compare_runs, files, same_content, snakemake_command  # noqa: E402
 
-pytestmark = pytest.mark.workflow
+pytestmark = [pytest.mark.workflow, pytest.mark.slow]
 SEED = 8
 KILLS = 12
 MAX_ATTEMPTS = 40

@@ -4,7 +4,7 @@ The accuracy tests give the stage the TRUE intrinsics (written to a JSON file, t
 it reads the intrinsics stage's output): they test this stage alone. A principal point off by p px
 turns the camera by p / f rad, and no extrinsic calibration can tell that apart from a real rotation,
 so with estimated intrinsics the rotation error is the intrinsics stage's (see the last test). The
-truth is otherwise used only for the comparison. tiny is generated (about 10 s) when missing; the
+truth is otherwise used only for the comparison. tiny is generated up to its imports when missing; the
 demo tests run when results/demo exists (make demo).
 """
 
@@ -83,22 +83,8 @@ def _errors(T: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
 
 
 @pytest.fixture(scope="module")
-def tiny() -> Site:
-    if (
-        not (RESULTS / "tiny" / "import" / "calibration").is_dir()
-        or not (RESULTS / "tiny" / "import" / "photos").is_dir()
-    ):
-        cmd = [
-            str(REPO / ".venv" / "bin" / "snakemake"),
-            "--configfile",
-            "config/sites/tiny.yaml",
-            "--cores",
-            "2",
-            "-q",
-        ]
-        proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=900)
-        if proc.returncode != 0:
-            pytest.fail(f"generating results/tiny failed:\n{proc.stderr[-3000:]}")
+def tiny(tiny_imported) -> Site:
+    """results/tiny/ up to its imports (tests/conftest.py), generated when missing."""
     return Site("tiny")
 
 

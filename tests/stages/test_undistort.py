@@ -19,7 +19,6 @@ from scanflow.errors import ScanflowError
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "stages" / "undistort.py"
-TINY = REPO / "results" / "tiny"
 
 
 def _load_stage(name: str):
@@ -330,25 +329,22 @@ def test_alpha_one_keeps_every_pixel(left, tmp_path):
     assert image[0, 0] <= 5 and image[-1, -1] <= 5  # the corners of the wider view lie outside the photo
 
 
-def simulated():
-    photos = sorted((TINY / "raw" / "calibration" / "intrinsics").glob("*.jpg"))
-    truth = TINY / "truth"
-    if not photos or not (truth / "cameras.json").exists() or not (truth / "calibration.json").exists():
-        pytest.skip(
-            f"simulated intrinsic photos not found in {TINY / 'raw/calibration/intrinsics'}: generate them with "
-            "`cd /work/main && .venv/bin/snakemake --configfile config/sites/tiny.yaml --cores 2 -q`"
-        )
+def simulated(tiny: Path):
+    """The tiny site's intrinsic board photos, its true camera and the boards' true poses."""
+    photos = sorted((tiny / "raw" / "calibration" / "intrinsics").glob("*.jpg"))
+    truth = tiny / "truth"
     camera = Camera.from_dict(json.loads((truth / "cameras.json").read_text())["day1"]["intrinsics"])
     boards = json.loads((truth / "calibration.json").read_text())["intrinsics"]
+    assert photos, f"no intrinsic photos in {tiny / 'raw/calibration/intrinsics'}"
     return photos, camera, boards
 
 
-def test_simulated_photos_with_the_true_camera(tmp_path):
+def test_simulated_photos_with_the_true_camera(tmp_path, tiny_imported):
     """The simulated board photos undistorted with the true camera: the true corners (3D, from the
     simulator's board poses) land on the corners found in the undistorted photos, rows are straight.
     (The boards are small and near the centre: their rows bend by less than the detector's noise
     before undistortion too, so here the corners' positions are the test that can fail.)"""
-    photos, camera, boards = simulated()
+    photos, camera, boards = simulated(tiny_imported)
     intr = tmp_path / "true.json"
     intr.write_text(json.dumps(camera.to_dict()))
     summary = run(photos, intr, tmp_path / "out")

@@ -41,6 +41,7 @@ def test_demo_fbr_alone():
     assert m["registration"]["pairs"]["failed"] == []
 
 
+@pytest.mark.slow
 def test_garden_house():
     """Every overlapping pair registered; the failed pairs are exactly the scenario's unregistrable ones;
     global median <= 1 cm and p90 <= 2 cm; odometry with the IMU beats wheels alone (median)."""
@@ -52,6 +53,7 @@ def test_garden_house():
     assert e["odometry"]["trans_err_m"]["median"] < e["odometry_wheels"]["trans_err_m"]["median"]
 
 
+@pytest.mark.slow
 def test_imperial_hall():
     """Tracking calibration within 5 mm and 0.1 deg; medians rank odometry > tracking > FBR > global."""
     m = metrics("imperial-hall")

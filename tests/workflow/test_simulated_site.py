@@ -1,23 +1,16 @@
-"""The tiny simulated site through snakemake: generated on first use, imported through the real drivers."""
+"""The tiny simulated site through snakemake: generated on first use, imported through the real drivers,
+registered and evaluated (the session's run of tiny, tests/conftest.py)."""
 
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
-SNAKEMAKE = str(Path(sys.executable).with_name("snakemake"))
-pytestmark = pytest.mark.workflow
+pytestmark = [pytest.mark.workflow, pytest.mark.slow]
 
 
-def test_tiny_is_generated_and_everything_imported(tmp_path):
-    cmd = [SNAKEMAKE, "-s", str(REPO / "Snakefile"), "--directory", str(tmp_path), "--configfile",
-           str(REPO / "config" / "sites" / "tiny.yaml"), "--cores", "2"]  # fmt: skip
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    results = tmp_path / "results" / "tiny"
+def test_tiny_is_generated_and_everything_imported(tiny_reference):
+    results = tiny_reference.results
     scenario = json.loads((results / "truth" / "scenario.json").read_text())
     scans = [s for day in scenario["days"].values() for s in day]
     captures = [c for day in scenario["calibration"].values() for c in day]
@@ -56,5 +49,5 @@ def test_tiny_is_generated_and_everything_imported(tmp_path):
     # Only what the robot brings home is in raw/: no ground truth there.
     assert not any("truth" in str(p) for p in (results / "raw").rglob("*"))
 
-    again = subprocess.run(cmd + ["--dry-run"], capture_output=True, text=True)
+    again = subprocess.run(tiny_reference.command("--dry-run"), capture_output=True, text=True)
     assert "Nothing to be done" in again.stdout + again.stderr
