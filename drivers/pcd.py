@@ -3,7 +3,8 @@
 Header (one entry a line, ``#`` comments): ``VERSION``, ``FIELDS``, ``SIZE``, ``TYPE`` (F float,
 I signed, U unsigned), ``COUNT``, ``WIDTH``, ``HEIGHT``, ``VIEWPOINT``, ``POINTS``, ``DATA``. Fields
 ``x y z`` are required and kept as they are (PCD documents no scanner convention); ``intensity``
-(or ``reflectance``, ``i``) becomes the reflectance, in the file's own scale; ``rgb``/``rgba`` (packed
+(or ``reflectance``, ``i``) becomes the reflectance, in the file's own scale (``meta['reflectance_range']``:
+an integer type's span, for a float field the smallest of 0..1, 0..255, 0..65535 that holds it); ``rgb``/``rgba`` (packed
 0x00RRGGBB, stored as a float or an unsigned integer) the colour; ``time``/``timestamp`` stored as
 floats the per-point time; other fields are listed in ``meta['ignored_fields']``. An organised cloud
 (HEIGHT > 1) gets row = index // WIDTH and column = index % WIDTH; its points without a return
@@ -249,6 +250,25 @@ def _binary(path, raw: bytes, start: int, n: int, fields, sizes, types, counts) 
     return table
 
 
+# The usual scales of a float intensity (PCL's PointXYZI carries whatever the sensor driver wrote: 0..1
+# normalised, 0..255 like Velodyne's, or 16-bit counts).
+FLOAT_INTENSITY_SCALES = ((0.0, 1.0), (0.0, 255.0), (0.0, 65535.0))
+
+
+def _declared_range(kind: str, size: int, values: np.ndarray) -> list | None:
+    """The range a PCD field's type declares: an integer type's own span (U 1: 0..255); for a float
+    field, which the format leaves unscaled, the smallest usual scale that holds the data, else None."""
+    bits = 8 * size
+    if kind == "U":
+        return [0, 2**bits - 1]
+    if kind == "I":
+        return [-(2 ** (bits - 1)), 2 ** (bits - 1) - 1]
+    if len(values) == 0 or not np.isfinite(values).all():
+        return None  # NaN is refused right after, naming the point
+    lo, hi = float(values.min()), float(values.max())
+    return next(([a, b] for a, b in FLOAT_INTENSITY_SCALES if a <= lo and hi <= b), None)
+
+
 def _scan(path: Path, header: dict, table: dict) -> Scan:
     lower = {name.lower(): name for name in table}
     x, y, z = (np.asarray(table[lower[c]], dtype=np.float64) for c in "xyz")
@@ -278,6 +298,8 @@ def _scan(path: Path, header: dict, table: dict) -> Scan:
         if name in lower and np.ndim(table[lower[name]]) == 1:
             scan.reflectance = np.asarray(table[lower[name]], dtype=np.float32)[keep]
             meta["reflectance_field"] = lower[name]
+            i = header["FIELDS"].index(lower[name])
+            meta["reflectance_range"] = _declared_range(header["TYPE"][i], int(header["SIZE"][i]), scan.reflectance)
             used.add(lower[name])
             break
     for name in ("rgb", "rgba"):

@@ -8,7 +8,8 @@ copy of the scan or of the campaign.
 
 Per scan (``data3D``): guid, name, description, sensorVendor/Model/SerialNumber, acquisitionStart/End (GPS
 seconds), ``pose`` = T_site_scan (rotation quaternion w, x, y, z with w >= 0, translation), cartesianBounds
-(in the scan's own frame, as the standard asks), indexBounds (the grid), intensityLimits [0, 1], colorLimits
+(in the scan's own frame, as the standard asks), indexBounds (the grid), intensityLimits (the range the source
+declared for the scan's intensities, [0, 1] by default; the values are written as they are), colorLimits
 [0, 255], and the point fields cartesianX/Y/Z (float64, or scaled integers at ``xyz_resolution_m``),
 intensity (float32), colorRed/Green/Blue + isColorInvalid (1 = no colour), rowIndex/columnIndex.
 
@@ -73,7 +74,7 @@ class E57Scan:
     name: str
     pose: np.ndarray  # (4, 4) T_site_scan
     xyz: np.ndarray  # (N, 3) float64, scanner frame
-    intensity: np.ndarray  # (N,) float32 in [0, 1]
+    intensity: np.ndarray  # (N,) float32 within intensity_limits
     row: np.ndarray | None  # (N,) int grid row, or None for an unstructured scan
     column: np.ndarray | None
     rgb: np.ndarray | None = None  # (N, 3) uint8
@@ -81,6 +82,7 @@ class E57Scan:
     sensor: dict = field(default_factory=dict)  # make, model, serial
     acquired_iso: str | None = None  # ISO 8601 UTC
     description: str = ""
+    intensity_limits: tuple[float, float] = (0.0, 1.0)  # the source's declared range (E57 intensityLimits)
 
 
 @dataclass
@@ -242,8 +244,14 @@ def _check_scan(scan: E57Scan, path) -> tuple[np.ndarray, ...]:
     intensity = np.asarray(scan.intensity)
     if intensity.shape != (n,):
         raise ScanflowError(path, where, f"intensity has shape {intensity.shape}, expected ({n},)")
-    if not (np.isfinite(intensity).all() and intensity.min() >= 0.0 and intensity.max() <= 1.0):
-        raise ScanflowError(path, where, "intensity must lie in [0, 1]")
+    lo, hi = (float(v) for v in scan.intensity_limits)
+    if not (np.isfinite([lo, hi]).all() and lo < hi):
+        raise ScanflowError(path, f"{where} intensity_limits", f"need finite minimum < maximum, got {lo} .. {hi}")
+    if not np.isfinite(intensity).all():
+        raise ScanflowError(path, where, "intensity holds NaN or infinite values")
+    if n and (intensity.min() < lo or intensity.max() > hi):
+        raise ScanflowError(path, where, f"intensity spans {intensity.min():g} .. {intensity.max():g}, outside its "
+                            f"declared limits {lo:g} .. {hi:g}")  # fmt: skip
     if (scan.row is None) != (scan.column is None):
         raise ScanflowError(path, where, "row and column must both be given or both be None")
     for key in ("row", "column"):
@@ -264,8 +272,11 @@ def _write_scan(imf, data3d, scan: E57Scan, seed: str, path, chunk: int, resolut
     n = len(xyz)
     grid = scan.row is not None
     colour = scan.rgb is not None
+    limits = tuple(float(v) for v in scan.intensity_limits)
+    # the default limits stay out of the digest, so that files written before they existed keep their GUIDs
+    extra = () if limits == (0.0, 1.0) else (limits,)
     digest = _digest(T, xyz, intensity, scan.row, scan.column, scan.rgb, scan.rgb_valid, scan.sensor,
-                     scan.acquired_iso, scan.description, resolution)  # fmt: skip
+                     scan.acquired_iso, scan.description, resolution, *extra)  # fmt: skip
     guid = _guid(seed, "data3D", scan.name, digest)
 
     node = libe57.StructureNode(imf)
@@ -293,8 +304,8 @@ def _write_scan(imf, data3d, scan: E57Scan, seed: str, path, chunk: int, resolut
             ib.set(key, libe57.IntegerNode(imf, value))
         node.set("indexBounds", ib)
     il = libe57.StructureNode(imf)
-    il.set("intensityMinimum", libe57.FloatNode(imf, 0.0))
-    il.set("intensityMaximum", libe57.FloatNode(imf, 1.0))
+    il.set("intensityMinimum", libe57.FloatNode(imf, limits[0]))
+    il.set("intensityMaximum", libe57.FloatNode(imf, limits[1]))
     node.set("intensityLimits", il)
     if colour:
         cl = libe57.StructureNode(imf)
@@ -314,7 +325,7 @@ def _write_scan(imf, data3d, scan: E57Scan, seed: str, path, chunk: int, resolut
             raw_lo, raw_hi = int(np.floor(lo[k] / resolution)), int(np.ceil(hi[k] / resolution))
             proto.set(f"cartesian{axis}", libe57.ScaledIntegerNode(imf, raw_lo, raw_lo, raw_hi, float(resolution), 0.0))
         fields.append((f"cartesian{axis}", "d"))
-    proto.set("intensity", libe57.FloatNode(imf, 0.0, libe57.E57_SINGLE, 0.0, 1.0))
+    proto.set("intensity", libe57.FloatNode(imf, limits[0], libe57.E57_SINGLE, limits[0], limits[1]))
     fields.append(("intensity", "f"))
     if colour:
         for ch in ("Red", "Green", "Blue"):

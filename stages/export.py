@@ -103,7 +103,15 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                     s, pose_source)  # fmt: skip
     crs = ex.site_crs(site, ids[0])
     acquired = [s.get("driver_meta", {}).get("acquired") for s in imports]
-    header = ex.las_header(crs, ids, ex.creation_date(days, acquired))
+    # Offsets from the data (a projected CRS puts sites millions of metres from the origin): the placed
+    # scans' bounding boxes from their import summaries, no point read twice.
+    low, high = ex.site_bounds([(imports[k]["bbox"]["min"], imports[k]["bbox"]["max"]) for k in kept],
+                               [placed[ids[k]] for k in kept])  # fmt: skip
+    offset = ex.las_offset(low, high, where=summaries[kept[0]])
+    # Reflectance as each source gives it, with the range it declared (LAS 0..65535, PCD 0..255, E57
+    # intensityLimits, ...): the E57 keeps values and range, LAS scales the range onto its 16 bits.
+    ranges = {ids[k]: ex.reflectance_range(imports[k], summaries[k]) for k in kept}
+    header = ex.las_header(crs, ids, ex.creation_date(days, acquired), offset=offset, reflectance_ranges=ranges)
     total = sum(int(imports[k]["points"]) for k in kept)
     sensors = {s: dict(instruments.get("scanner", {})) for s in ids}
     camera_sensor = dict(instruments.get("camera", {}))
@@ -114,7 +122,8 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
     with atomic_path(out_laz) as tmp_laz, atomic_path(out_ply) as tmp_ply:
         with laspy.open(str(tmp_laz), mode="w", header=header, do_compress=True) as merged, open(tmp_ply, "wb") as ply:
             stream = ex.PlyStream(ply, total, [f"scanflow export of {site['id']}: site frame, metres",
-                                               f"scan_index k is scan {{k}} of: {' '.join(ids)}"])  # fmt: skip
+                                               f"scan_index k is scan {{k}} of: {' '.join(ids)}"]
+                                  + [f"reflectance of {s}: {lo:g} .. {hi:g} ({how})" for s, (lo, hi, how) in ranges.items()])  # fmt: skip
             for n, k in enumerate(kept, start=1):
                 scan_id, path = ids[k], scans[k]
                 T = np.asarray(placed[scan_id], dtype=float)
@@ -124,12 +133,12 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                                         f"{imports[k]['points']}")  # fmt: skip
                 coloured = ex.coloured_mask(scan, scan.meta.get("colour"), path)
                 points = ex.registered_points(header, scan, T, k + 1, ex.gps_standard_seconds(acquired[k]),
-                                              coloured, path)  # fmt: skip
+                                              coloured, path, reflectance_range=ranges[scan_id][:2])  # fmt: skip
                 merged.write_points(points)
                 with laspy.open(str(tmp_scans / f"{scan_id}.laz"), mode="w", header=header, do_compress=True) as one:
                     one.write_points(points)
-                stream.write(se3.transform_points(T, scan.xyz), scan.rgb if coloured is not None else None,
-                             scan.reflectance, k + 1, coloured if coloured is not None else 0)  # fmt: skip
+                stream.write(se3.transform_points(T, scan.xyz), scan.rgb, scan.reflectance, k + 1,
+                             coloured if coloured is not None else 0)  # fmt: skip
                 (tmp_matrices / f"{scan_id}.txt").write_text(ex.matrix_text(scan_id, T))
                 write_frames(tmp_frames / f"{scan_id}.frames", [(T, 3 if pose_source == "global" else 1)])
                 write_pose(tmp_frames / f"{scan_id}.pose", T)
@@ -146,9 +155,10 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                     name=ids[k], pose=np.asarray(placed[ids[k]], dtype=float), xyz=scan.xyz,
                     intensity=(scan.reflectance if scan.reflectance is not None
                                else np.zeros(len(scan.xyz), np.float32)),
-                    row=scan.row, column=scan.column, rgb=scan.rgb if coloured is not None else None,
+                    row=scan.row, column=scan.column, rgb=scan.rgb,  # the photos' colour, else the source's
                     rgb_valid=coloured, sensor=sensors[ids[k]], acquired_iso=acquired[k],
                     description=f"{ids[k]} of {site['id']}, day {scan_days.get(ids[k], '')}",
+                    intensity_limits=ranges[ids[k]][:2],
                 )  # fmt: skip
                 del scan, coloured  # one scan in memory: not this one while the next is read
 
@@ -167,6 +177,8 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
         "pose_source": pose_source, "left_out": [[s, f"no {pose_source} pose"] for s in left_out],
         "per_scan": counts, "crs_wkt": crs.to_wkt(), "crs_from_config": bool(site.get("crs")),
         "las": {"version": "1.4", "point_format": ex.LAS_POINT_FORMAT, "scale_m": ex.SCALE_M,
+                "offset_m": offset.tolist(), "site_bbox_m": {"min": low.tolist(), "max": high.tolist()},
+                "intensity_from_reflectance": {s: {"range": list(r[:2]), "how": r[2]} for s, r in ranges.items()},
                 "extra_bytes": [n for n, _, _ in ex.EXTRA_DIMS]},
     })  # fmt: skip
 

@@ -46,7 +46,7 @@ def test_pjlab_sweep(shared_data):
     assert scan.meta == {
         "source_format": "pcd", "pcd_version": "0.7", "fields": ["x", "y", "z", "intensity"], "data": "ascii",
         "width": 78238, "height": 1, "viewpoint": [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], "invalid_returns": 0,
-        "reflectance_field": "intensity", "ignored_fields": [],
+        "reflectance_field": "intensity", "reflectance_range": [0.0, 255.0], "ignored_fields": [],
     }  # fmt: skip
     assert scan.validated(str(path)) is scan
 
@@ -97,6 +97,7 @@ def test_binary_organised_with_colour_time_and_holes(tmp_path):
     assert scan.row.tolist() == [0, 0, 0, 1, 1] and scan.column.tolist() == [0, 1, 2, 0, 2]
     assert scan.rgb.tolist() == [[255, 0, 0], [0, 255, 0], [0, 0, 255], [1, 2, 3], [200, 100, 50]]
     assert scan.reflectance.tolist() == [10, 20, 30, 40, 60] and scan.time.tolist() == [0.0, 0.25, 0.5, 0.75, 1.25]
+    assert scan.meta["reflectance_range"] == [0, 255]  # the U 1 field's own span
     assert scan.xyz[:, 0].tolist() == [0, 1, 2, 3, 5] and scan.meta["ignored_fields"] == ["normal"]
     assert scan.fields == ["x", "y", "z", "reflectance", "row", "column", "rgb", "time"]
     assert scan.validated("org.pcd") is scan
@@ -202,3 +203,18 @@ def test_organised_cloud_of_nothing_is_refused(tmp_path):
     path = write(tmp_path, "e.pcd", header(width=1, height=2), "nan nan nan 0\nnan nan nan 0\n")
     with pytest.raises(DriverError, match="every point of the organised cloud is NaN"):
         pcd.read(path)
+
+
+@pytest.mark.parametrize(("kind", "size", "values", "declared"), [
+    ("U", 2, [0, 7, 900], [0, 65535]),
+    ("I", 1, [-3, 0, 5], [-128, 127]),
+    ("F", 4, [0.0, 0.25, 1.0], [0.0, 1.0]),  # normalised
+    ("F", 4, [0.0, 11.0, 254.0], [0.0, 255.0]),  # Velodyne-like, the PJLab sweep
+    ("F", 4, [3.0, 1000.0], [0.0, 65535.0]),
+    ("F", 4, [-1.0, 3.0], None),  # no usual scale holds it: the exports use the data's span
+])  # fmt: skip
+def test_declared_intensity_range_from_the_field_type(tmp_path, kind, size, values, declared):
+    head = header("x y z intensity", f"4 4 4 {size}", f"F F F {kind}", "1 1 1 1", width=len(values))
+    body = "".join(f"{k} 0 1 {v:g}\n" for k, v in enumerate(values))
+    scan = pcd.read(write(tmp_path, "i.pcd", head, body))
+    assert scan.reflectance.tolist() == values and scan.meta["reflectance_range"] == declared

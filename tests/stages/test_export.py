@@ -77,8 +77,51 @@ def test_nan_points_and_out_of_range_coordinates_are_refused():
     with pytest.raises(ScanflowError, match="vertex 7"):
         ex.registered_points(header, scan, np.eye(4), 1, 0.0, None, "scan.ply")
     far = _scan(10)
-    with pytest.raises(ScanflowError, match="LAS range"):
+    with pytest.raises(ScanflowError, match="more than 214748 m from the LAS offset"):
         ex.registered_points(header, far, se3.make(np.eye(3), [3e5, 0, 0]), 1, 0.0, None, "scan.ply")
+
+
+def test_site_bounds_from_the_summaries_boxes_hold_every_transformed_point():
+    scans = [_scan(2000, seed=s) for s in (1, 2)]
+    poses = [se3.make(se3.from_axis_angle([0.1, 0.2, 0.97], 0.8)[:3, :3], [500_000.0, 5_400_000.0, 300.0]),
+             se3.make(se3.from_axis_angle([0.0, 0.0, 1.0], -2.0)[:3, :3], [500_040.0, 5_400_025.0, 301.0])]
+    boxes = [(s.xyz.min(axis=0), s.xyz.max(axis=0)) for s in scans]
+    low, high = ex.site_bounds(boxes, poses)
+    site = np.vstack([se3.transform_points(T, s.xyz) for s, T in zip(scans, poses)])
+    assert (site >= low - 1e-9).all() and (site <= high + 1e-9).all()
+    # a box, not a hull: at most the rotated boxes' corners beyond the points (here < 15 m of a 40 m box)
+    assert np.all(site.min(axis=0) - low < 15) and np.all(high - site.max(axis=0) < 15)
+
+
+def test_offsets_from_the_data_keep_utm_and_state_plane_coordinates_at_0_1_mm():
+    """A site in a projected CRS: UTM zone 33N eastings of 500 km and northings of 5400 km, and a state
+    plane in feet (autzen's 637 000 / 851 000 ft): written and read back within half a LAS step."""
+    for origin in ([500_123.456789, 5_400_321.987654, 312.25], [637_000.1234, 851_000.5678, 400.0]):
+        scan = _scan(3000)
+        T = se3.make(se3.from_axis_angle([0.0, 0.0, 1.0], 0.4)[:3, :3], origin)
+        low, high = ex.site_bounds([(scan.xyz.min(axis=0), scan.xyz.max(axis=0))], [T])
+        offset = ex.las_offset(low, high)
+        assert np.all(offset % 1000 == 0) and np.abs(offset - np.asarray(origin)).max() <= 520
+        header = ex.las_header(ex.site_crs({"id": "utm", "crs": "EPSG:32633"}, "s0"), ["s0"], None, offset=offset)
+        _, las = _las(header, [ex.registered_points(header, scan, T, 1, 0.0, None, "s0")])
+        assert np.allclose(las.header.offsets, offset)
+        back = np.column_stack([las.x, las.y, las.z])
+        assert np.abs(back - se3.transform_points(T, scan.xyz)).max() <= ex.SCALE_M / 2 + 1e-9
+    # without the offset the same UTM site cannot be written
+    header = ex.las_header(ex.site_crs({"id": "utm"}, "s0"), ["s0"], None)
+    with pytest.raises(ScanflowError, match="from the LAS offset"):
+        ex.registered_points(header, scan, T, 1, 0.0, None, "s0")
+
+
+def test_a_local_site_keeps_offset_zero_and_a_site_beyond_las_reach_is_refused():
+    assert ex.las_offset([-40.0, -25.0, -3.0], [60.0, 30.0, 12.0]).tolist() == [0.0, 0.0, 0.0]
+    assert ex.las_offset([199_000.0, 0, 0], [201_000.0, 10, 10]).tolist() == [200_000.0, 0.0, 0.0]
+    # 200 km across is fine; 430 km is more than 2 x 214.7 km
+    assert ex.las_offset([0.0, 0, 0], [200_000.0, 10, 10]).tolist() == [100_000.0, 0.0, 0.0]
+    with pytest.raises(ScanflowError, match="spans 430 km"):
+        ex.las_offset([0.0, 0, 0], [430_000.0, 10, 10], where="import/s0.json")
+    with pytest.raises(ScanflowError, match="not finite"):
+        ex.las_offset([0.0, np.nan, 0], [1.0, 1.0, 1.0])
 
 
 def test_ply_stream_counts_and_reads_back(tmp_path):
@@ -151,3 +194,26 @@ def test_the_stage_refuses_a_scan_whose_pose_file_places_nothing_and_leaves_noth
     proc = subprocess.run(proc.args, capture_output=True, text=True, cwd=root)
     assert proc.returncode == 2 and "vertex 5" in proc.stderr and "NaN" in proc.stderr, proc.stderr
     assert not out.exists() or not any(out.iterdir()), sorted(out.iterdir())
+
+
+def test_reflectance_range_is_the_declared_one_widened_or_observed():
+    summary = {"reflectance": {"min": 3.0, "max": 250.0, "declared_range": [0, 255]}}
+    assert ex.reflectance_range(summary) == (0.0, 255.0, "declared")
+    summary["reflectance"]["max"] = 300.0  # values beyond what the source declared: the range holds them
+    assert ex.reflectance_range(summary) == (0.0, 300.0, "declared, widened to the data")
+    assert ex.reflectance_range({"reflectance": {"min": -12.5, "max": 40.0, "declared_range": None}}) == (
+        -12.5, 40.0, "observed")  # 3DTK: the scanner's own values, no limits  # fmt: skip
+    assert ex.reflectance_range({"reflectance": {"min": 7.0, "max": 7.0, "declared_range": None}}) == (7.0, 8.0, "observed")
+    assert ex.reflectance_range({"points": 10}) == (0.0, 1.0, "none")
+    with pytest.raises(ScanflowError, match="reflectance: min nan"):
+        ex.reflectance_range({"reflectance": {"min": float("nan"), "max": 1.0}}, "import/s.json")
+
+
+def test_las_intensity_maps_the_source_range_onto_16_bits_in_order():
+    eight_bit = np.array([0, 1, 127, 254, 255], np.float32)
+    assert ex.las_intensity(eight_bit, 0, 255).tolist() == [0, 257, 32639, 65278, 65535]
+    sixteen = np.array([0, 1, 40000, 65535], np.float32)
+    assert ex.las_intensity(sixteen, 0, 65535).tolist() == [0, 1, 40000, 65535]
+    signed = np.array([-12.5, 0.0, 40.0])
+    out = ex.las_intensity(signed, -12.5, 40.0)
+    assert out.tolist()[0] == 0 and out.tolist()[-1] == 65535 and np.all(np.diff(out.astype(int)) > 0)
