@@ -39,8 +39,4 @@ include: "stages/rules/deposit.smk"
 rule all:
     default_target: True
     input:
-        [pose_file(s) for s in POSE_SOURCES] if SCAN_IDS else [],
-        f"{RESULTS}/report/metrics.json",
-        f"{EXPORT}/export.json",
-        f"{RESULTS}/report/index.html",
-        f"{RESULTS}/deposit",
+        final_targets(),

@@ -94,7 +94,18 @@ def validate_site(config, path: str | Path) -> dict:
     _check_day_ids(config, path)
     _check_sources(config, path)
     _check_container_image(config, path)
+    _check_stop_after(config, path)
     return config
+
+
+def _check_stop_after(config: dict, path: Path) -> None:
+    """A site whose run cannot reach the deposit must say where it ends (schema: ``stop_after``)."""
+    stop = config.get("stop_after")
+    if not scans(config) and stop != "intrinsics":
+        raise ConfigError(path, "days", "the site has no scans: a camera-only site ends with `stop_after: intrinsics`"
+                          if stop is None else f"the site has no scans, so it cannot stop after {stop}")  # fmt: skip
+    if stop == "intrinsics" and "intrinsic_photos" not in (config.get("camera") or {}):
+        raise ConfigError(path, "stop_after", "`intrinsics` needs camera.intrinsic_photos (the chessboard photos)")
 
 
 def _check_container_image(config: dict, path: Path) -> None:

@@ -166,3 +166,17 @@ def test_yaml_is_loaded_safely(tmp_path):
     path = tmp_path / "evil.yaml"
     path.write_text("site: !!python/object/apply:os.system ['echo pwned']\n")
     assert "not valid YAML" in error_of(path)
+
+
+def test_a_site_without_scans_must_say_where_it_stops(tmp_path):
+    """opencv-chessboard has no scans: without `stop_after: intrinsics` the run could only fail later."""
+    msg = error_of(write_variant(tmp_path, lambda c: c.pop("stop_after"), name="opencv-chessboard"))
+    assert msg.endswith("days: the site has no scans: a camera-only site ends with `stop_after: intrinsics`")
+    msg = error_of(write_variant(tmp_path, lambda c: c.update(stop_after="registration"), name="opencv-chessboard"))
+    assert msg.endswith("days: the site has no scans, so it cannot stop after registration")
+    msg = error_of(write_variant(tmp_path, lambda c: c.update(stop_after="intrinsic"), name="opencv-chessboard"))
+    assert "stop_after: expected one of import" in msg
+    # intrinsics need the chessboard photos
+    msg = error_of(write_variant(tmp_path, lambda c: c.update(stop_after="intrinsics")))
+    assert msg.endswith("stop_after: `intrinsics` needs camera.intrinsic_photos (the chessboard photos)")
+    assert site_config.load_site(write_variant(tmp_path, lambda c: c.update(stop_after="import")))["stop_after"] == "import"

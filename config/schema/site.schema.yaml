@@ -25,6 +25,14 @@ properties:
       ("docker://...", the published one by default) or a local apptainer image file (".sif", relative
       to the repository root or absolute; it must exist). Built from Containerfile (docs/containers.md).
       Usually given for one run: --config container_image=results/images/scanflow-stage.sif
+  stop_after:
+    type: string
+    enum: [import, intrinsics, registration]
+    description: >
+      For a site that makes sense only up to one stage, the stage the run ends with (cleanly, with that
+      stage's outputs as the run's targets): `import` (every scan and photo imported), `intrinsics` (the
+      camera calibrated from the chessboard photos: a camera-only site with no scans), `registration`
+      (the global poses). Without it the run goes to the archive deposit; a site with no scans must set it.
   simulation:
     $ref: "simulation.schema.yaml"
     description: >

@@ -1,15 +1,18 @@
-# PDAL's test samples (shared/data/pdal_las_laz_ptx_samples): airborne lidar of the Autzen stadium,
-# Oregon, in PTX, LAS and LAZ. Not terrestrial scans: a site to exercise the PTX and LAS/LAZ drivers.
+# PDAL's Autzen sample (shared/data/pdal_las_laz_ptx_samples/autzen_trim.laz): airborne lidar of the
+# Autzen stadium, Oregon, georeferenced in NAD83(HARN) / Oregon GIC Lambert (ft), EPSG:2994 (the file's
+# own WKT, which PROJ finds equal to EPSG:2994). Coordinates are in international feet, as the CRS says,
+# around 637 000 / 849 000: the export chooses LAS offsets from the data. Not a terrestrial
+# scan: one tile, nothing to register; the site exercises the LAS driver and a georeferenced export.
 site:
-  id: pdal-samples
-  name: PDAL test samples (Autzen stadium)
+  id: autzen
+  name: PDAL test sample (Autzen stadium)
   monument: Autzen stadium surroundings (airborne lidar sample)
   location: Eugene, Oregon, USA
-  crs: null
+  crs: "EPSG:2994"
   operator: Oregon LiDAR Consortium (via PDAL's test suite)
   organisation: PDAL
   licence: PDAL BSD
-  description: 1,065 points as PTX and LAS (the same points), 110,000 points as LAZ; intensity and RGB.
+  description: 110,000 airborne lidar points as LAZ (LAS 1.2, point format 3) with 8-bit intensity and RGB.
   instruments:
     scanner:
       model: airborne lidar (not recorded)
@@ -18,9 +21,5 @@ raw_dir: $SCANFLOW_DATA/pdal_las_laz_ptx_samples
 days:
   - id: day1
     scans:
-      - id: color-ptx
-        scan: {file: 1.2-with-color.ptx, driver: ptx}
-      - id: color-las
-        scan: {file: 1.2-with-color.las, driver: las}
       - id: autzen-laz
         scan: {file: autzen_trim.laz, driver: las}

@@ -341,3 +341,30 @@ def _deposit_raw_names():
 
 
 DEPOSIT_RAW_NAMES = _deposit_raw_names()
+
+
+# Where a run ends: the site's `stop_after` stage (a site that makes sense only that far), else the
+# whole workflow through the archive deposit.
+STOP_AFTER = config.get("stop_after")
+
+
+def final_targets():
+    if STOP_AFTER == "intrinsics":
+        return [f"{RESULTS}/camera/intrinsics.json"]
+    imported = (
+        SCAN_FILES
+        + [f"{RESULTS}/import/calibration/{c}.ply" for c in CAPTURE_IDS]
+        + [f"{RESULTS}/import/photos/{p}.json" for p in PHOTO_IDS]
+        + [f"{RESULTS}/import/logs/{d}.json" for d in LOG_DAY_IDS]
+    )
+    if STOP_AFTER == "import":
+        return imported
+    poses = [pose_file(s) for s in POSE_SOURCES]
+    if STOP_AFTER == "registration":
+        return poses
+    return poses + [
+        f"{RESULTS}/report/metrics.json",
+        f"{EXPORT}/export.json",
+        f"{RESULTS}/report/index.html",
+        f"{RESULTS}/deposit",
+    ]
