@@ -4,6 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 SITE ?= demo
+CONFIG ?= config/sites/$(SITE).yaml
 ARGS ?=
 export SCANFLOW_DATA ?= $(abspath ../shared/data)
 
@@ -40,11 +41,12 @@ viewer/node_modules/.installed: viewer/package.json viewer/package-lock.json
 demo: setup
 	$(MAKE) --no-print-directory run SITE=demo
 
+# CONFIG: a site file kept anywhere (with the team's data, say); results still go to results/<site id>/.
 run: setup
-	@test -f config/sites/$(SITE).yaml || { echo "scanflow: no site config config/sites/$(SITE).yaml"; exit 1; }
+	@test -f "$(CONFIG)" || { echo "scanflow: no site config $(CONFIG)"; exit 1; }
 	@# scanflow's safe loader first: Snakemake would run the Python of a `__use_yte__` template (docs/reliability.md)
-	$(BIN)/python -m scanflow.config config/sites/$(SITE).yaml
-	$(BIN)/snakemake --configfile config/sites/$(SITE).yaml $(ARGS)
+	$(BIN)/python -m scanflow.config "$(CONFIG)"
+	$(BIN)/snakemake --configfile "$(CONFIG)" $(ARGS)
 
 # `make test`: the fast suite a newcomer runs (target: 12 minutes after set-up on 2 cores). Markers decide
 # what is slow (pyproject.toml), so a test keeps living beside the code it tests. `make test-slow` runs
