@@ -98,6 +98,11 @@ def validate_site(config, path: str | Path) -> dict:
     return config
 
 
+# Which calibration drivers read what (drivers/camera_calib.py, drivers/pjlab_calib.py; docs/formats.md).
+INTRINSIC_CALIBRATION_DRIVERS = ("pjlab-intrinsic", "opencv-yaml", "ros-camera-info", "colmap-cameras", "kitti-calib")
+EXTRINSIC_CALIBRATION_DRIVERS = ("pjlab-extrinsic", "kitti-calib", "matrix-T_camera_scan", "matrix-T_scan_camera")
+
+
 def _check_stop_after(config: dict, path: Path) -> None:
     """A site whose run cannot reach the deposit must say where it ends (schema: ``stop_after``)."""
     stop = config.get("stop_after")
@@ -317,9 +322,12 @@ def _check_sources(config: dict, path: Path) -> None:
     camera = config["camera"]
     for k, photo in enumerate(camera.get("intrinsic_photos", {}).get("files", [])):
         check(photo, f"camera.intrinsic_photos.files[{k}]")
-    for key in ("intrinsics", "extrinsic"):
+    for key, drivers in (("intrinsics", INTRINSIC_CALIBRATION_DRIVERS), ("extrinsic", EXTRINSIC_CALIBRATION_DRIVERS)):
         if key in camera:
             check(camera[key]["file"], f"camera.{key}.file")
+            if camera[key]["driver"] not in drivers:
+                raise ConfigError(path, f"camera.{key}.driver", f"{camera[key]['driver']!r} reads no {key}: "
+                                  f"expected one of {', '.join(drivers)}")  # fmt: skip
     if "intrinsic_photos" in camera and "board" not in camera:
         raise ConfigError(path, "camera.board", "intrinsic photos need the board (cols, rows, square_m)")
     if not config["days"] and "intrinsic_photos" not in camera:

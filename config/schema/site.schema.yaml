@@ -287,7 +287,14 @@ $defs:
     required: [file, driver]
     properties:
       file: {$ref: "#/$defs/relative_file"}
-      driver: {enum: [pjlab-intrinsic, pjlab-extrinsic]}
+      driver:
+        enum: [pjlab-intrinsic, opencv-yaml, ros-camera-info, colmap-cameras, kitti-calib, pjlab-extrinsic,
+               matrix-T_camera_scan, matrix-T_scan_camera]
+        description: >
+          docs/formats.md. Intrinsics: pjlab-intrinsic, opencv-yaml (FileStorage YAML or XML),
+          ros-camera-info, colmap-cameras, kitti-calib (P2). Extrinsic: pjlab-extrinsic, kitti-calib
+          (Tr_velo_to_cam, R0_rect, P2), matrix-T_camera_scan or matrix-T_scan_camera (a 4x4 text matrix
+          that maps scanner to camera coordinates, or camera to scanner).
   pose_source:
     type: object
     additionalProperties: false
