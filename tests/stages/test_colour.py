@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -433,3 +434,37 @@ def test_pjlab_readers_refuse_damaged_files(tmp_path, shared_data):
     bad.write_text(json.dumps({"something": {}}))
     with pytest.raises(DriverError, match="-extrinsic"):
         pjlab_calib.read_extrinsic(bad)
+
+
+def test_kitti_style_calibration_colours_like_a_plain_projection(pjlab, tmp_path):
+    """The PJLab pair's calibration written as a KITTI calib file (P2 = K [I | 0], R0_rect = I,
+    Tr_velo_to_cam = T_camera_lidar; KITTI's rectified camera has no distortion), read by the KITTI
+    drivers: every point the stage colours gets the photo's colour where the devkit's own formula
+    x = P2 R0_rect Tr X puts it (bilinear, as OpenCV's remap samples), to within rounding. The colour stage
+    sees the camera and T_scan_camera only through the drivers' output."""
+    from drivers import camera_calib
+
+    cam = pjlab.camera
+    P2 = np.array([[cam["fx"], 0, cam["cx"], 0], [0, cam["fy"], cam["cy"], 0], [0, 0, 1, 0]])
+    Tr = np.array(pjlab.extrinsic["T_camera_lidar"])[:3]
+    calib = tmp_path / "000000.txt"
+    calib.write_text("".join(f"{k}: {' '.join(f'{v:.12e}' for v in np.ravel(m))}\n"
+                             for k, m in (("P2", P2), ("R0_rect", np.eye(3)), ("Tr_velo_to_cam", Tr))))  # fmt: skip
+    photo = pjlab.folder / "0.png"
+    camera = camera_calib.read_kitti_intrinsics(calib, photo)
+    T_scan_camera = camera_calib.read_kitti_extrinsic(calib)["T_scan_camera"]
+    out = tmp_path / "kitti"
+    summary = colour_scan(str(pjlab.scan), [str(photo)], [0.0], camera, T_scan_camera, str(out / "s.ply"),
+                          str(out / "s.npz"), str(out / "s.json"), method="embree")  # fmt: skip
+    kept = np.load(out / "s.npz")["photo"] >= 0
+    assert summary["coloured"] == int(kept.sum()) > 8000
+    xyz = read_scan(pjlab.scan).xyz[kept]
+    x = P2 @ np.eye(4) @ np.vstack([Tr, [0, 0, 0, 1]]) @ np.column_stack([xyz, np.ones(len(xyz))]).T
+    u, v = (x[0] / x[2]).astype(np.float32), (x[1] / x[2]).astype(np.float32)
+    image = cv2.cvtColor(cv2.imread(str(photo)), cv2.COLOR_BGR2RGB)
+    # the image's last half pixel beyond the outer pixel centres takes the edge pixel (clamped), as in the stage
+    plain = cv2.remap(image.astype(np.float32), u[:, None], v[:, None], cv2.INTER_LINEAR,
+                      borderMode=cv2.BORDER_REPLICATE)[:, 0]  # fmt: skip
+    got = read_scan(out / "s.ply").rgb[kept].astype(np.float32)
+    assert summary["gains"] == [[1.0, 1.0, 1.0]]  # one photo: nothing to compensate
+    assert np.abs(got - plain).max() <= 1.0  # the stage rounds its float colours to 8 bits
