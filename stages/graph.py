@@ -21,9 +21,17 @@ def graph(scans: list[str], scan_ids: list[str], icp_poses: str, icp_pairs: str,
     order = {s: k for k, s in enumerate(scan_ids)}
     poses = read_poses(icp_poses)
     records = read_json(icp_pairs)["pairs"]
+    # A pair ICP registered between scans it could not place (no chain of registered pairs from the
+    # reference reaches them) has no initial poses for the global optimisation: kept out, with why.
+    registered = [r for r in records if r["status"] == "registered"]
     edges = [{"pair": r["pair"], "kind": r["kind"], "source": "icp", "overlap": r["overlap"]}
-             for r in records if r["status"] == "registered"]  # fmt: skip
+             for r in registered if all(s in poses for s in r["pair"])]  # fmt: skip
     failed = [[r["pair"][0], r["pair"][1], r["reason"]] for r in records if r["status"] == "failed"]
+    for r in registered:
+        unplaced = [s for s in r["pair"] if s not in poses]
+        if unplaced:
+            failed.append([r["pair"][0], r["pair"][1], f"registered, but ICP placed no pose for {' and '.join(unplaced)} "
+                           "(no registered chain from the reference scan reaches it)"])  # fmt: skip
     seen = {tuple(e["pair"]) for e in edges} | {tuple(f[:2]) for f in failed}
     wanted = [(ordered(p, order), "config") for p in explicit]
     if params["loops"]:
