@@ -8,7 +8,7 @@ CONFIG ?= config/sites/$(SITE).yaml
 ARGS ?=
 export SCANFLOW_DATA ?= $(abspath ../shared/data)
 
-.PHONY: setup system-deps demo run test test-slow test-all lint clean
+.PHONY: setup system-deps demo run site test test-slow test-all lint clean
 
 setup: system-deps $(VENV)/.installed viewer/node_modules/.installed
 
@@ -47,6 +47,11 @@ run: setup
 	@# scanflow's safe loader first: Snakemake would run the Python of a `__use_yte__` template (docs/reliability.md)
 	$(BIN)/python -m scanflow.config "$(CONFIG)"
 	$(BIN)/snakemake --configfile "$(CONFIG)" $(ARGS)
+
+# A site file from a folder of raw files: make site FROM=/data/villa SITE=villa -> config/sites/villa.yaml
+site: setup
+	@test -n "$(FROM)" || { echo "scanflow: give the folder: make site FROM=<folder> SITE=<id>"; exit 1; }
+	$(BIN)/python -m scanflow.site_folder "$(FROM)" --site "$(SITE)"
 
 # `make test`: the fast suite a newcomer runs (target: 12 minutes after set-up on 2 cores). Markers decide
 # what is slow (pyproject.toml), so a test keeps living beside the code it tests. `make test-slow` runs

@@ -99,6 +99,16 @@ def _skip_blank(buf, pos: int, line: int) -> tuple[int, int]:
     return pos, line
 
 
+def count_scans(path: str | Path) -> int:
+    """How many scans a PTX file holds (headers walked, points skipped by counting lines)."""
+    path = Path(path)
+    try:
+        buf = path.read_bytes()
+    except FileNotFoundError:
+        raise DriverError(path, None, "raw file not found") from None
+    return len(_scans(path, buf))
+
+
 def _scans(path, buf) -> list[dict]:
     """Walk every scan header, skipping point blocks by counting lines only."""
     scans, pos, line = [], 0, 1
