@@ -65,12 +65,11 @@ def ascii_columns(path: Path) -> list[str] | None:
     return None
 
 
+NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
 def _number(word: str) -> bool:
-    try:
-        float(word)
-        return True
-    except ValueError:
-        return False
+    return NUMBER.fullmatch(word) is not None
 
 
 def threedtk_format(folder: Path) -> str:
