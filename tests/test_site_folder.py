@@ -69,6 +69,7 @@ def test_nothing_written_when_it_cannot_be_a_site(tmp_path):
 
 
 @pytest.mark.workflow
+@pytest.mark.slow  # three whole runs (about 90 s); the folder scanning itself is tested above in the fast suite
 @pytest.mark.parametrize(("folder", "scans"), [("e57_pump_libe57", 1), ("3dtk_dat", 3)])
 def test_shared_folders_give_a_site_that_runs_to_the_end(shared_data, tmp_path, folder, scans):
     site = tmp_path / f"{folder.replace('_', '-')}.yaml"
@@ -84,6 +85,7 @@ def test_shared_folders_give_a_site_that_runs_to_the_end(shared_data, tmp_path, 
 
 
 @pytest.mark.workflow
+@pytest.mark.slow
 def test_a_multi_scan_e57_gives_one_entry_per_scan_and_runs_to_the_end(tiny_imported, tmp_path):
     """Two tiny scans in one E57 with poses 3 cm and 0.5 deg off the truth (a rough placement, as a
     vendor's software might export them): one entry each (index 0, 1), and the run registers them."""
