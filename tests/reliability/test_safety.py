@@ -582,11 +582,13 @@ def test_make_run_checks_the_site_file_with_the_safe_loader_before_snakemake(tmp
     assert proc.returncode == 2 and f"scanflow: {path}: __use_yte__: unknown key" in proc.stderr, proc.stderr
     assert not sentinel.exists()
     # `make run` runs that check, and Snakemake only after it (make stops at the first failing command)
-    plan = subprocess.run(["make", "-n", "--no-print-directory", "run", "SITE=tiny"], capture_output=True, text=True,
-                          cwd=REPO).stdout.splitlines()  # fmt: skip
-    check = next(i for i, line in enumerate(plan) if "-m scanflow.config config/sites/tiny.yaml" in line)
-    run = next(i for i, line in enumerate(plan) if "snakemake --configfile config/sites/tiny.yaml" in line)
-    assert check < run
+    # (also for a site file kept elsewhere, `make run CONFIG=<path>`)
+    for arg, named in (("SITE=tiny", "config/sites/tiny.yaml"), (f"CONFIG={path}", str(path))):
+        plan = subprocess.run(["make", "-n", "--no-print-directory", "run", arg], capture_output=True, text=True,
+                              cwd=REPO).stdout.replace('"', "").splitlines()  # fmt: skip
+        check = next(i for i, line in enumerate(plan) if f"-m scanflow.config {named}" in line)
+        run = next(i for i, line in enumerate(plan) if f"snakemake --configfile {named}" in line)
+        assert check < run
 
 
 @pytest.mark.workflow
