@@ -48,14 +48,16 @@ def test_a_job_runs_on_the_rules_thread_count(tmp_path, monkeypatch, threads):
 
 def test_compute_time_is_the_work_not_the_start(tmp_path, monkeypatch):
     def work(out):
-        deadline = time.perf_counter() + 0.3
-        while time.perf_counter() < deadline:
+        # 0.3 s of this process's CPU, however busy the host (CI builds the stage image beside the tests:
+        # a 0.3 s wall-clock loop got 0.19 s of CPU there)
+        start = time.process_time()
+        while time.process_time() - start < 0.3:
             pass
         open(out, "w").write("{}")
 
     match = re.search(stage.COMPUTE_PATTERN, run(tmp_path, work, 1, monkeypatch))
-    assert 0.3 <= float(match["wall"]) < 5.0
-    assert float(match["cpu"]) >= 0.2  # a busy loop: CPU time follows wall time
+    assert float(match["cpu"]) >= 0.29  # the work's CPU time, printed to its digits
+    assert float(match["cpu"]) - 0.01 <= float(match["wall"]) < 30.0  # wall time holds at least the CPU time
 
 
 def test_a_failing_stage_exits_2_names_the_field_and_leaves_no_output(tmp_path, monkeypatch):
