@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.pjlab_calib import ORTHO_TOL, image_size
+from drivers.pjlab_calib import image_size, rigid_transform
 from scanflow import se3
 from scanflow.camera import Camera
 from scanflow.errors import DriverError
@@ -103,18 +103,6 @@ def _camera(path: Path, where: str, K: np.ndarray, dist: np.ndarray, size: tuple
     out = cam.to_dict()
     out["source"] = dict(source, file=path.name)
     return out
-
-
-def _rigid(path: Path, where: str, T: np.ndarray) -> np.ndarray:
-    """A 4x4 rigid transform, its rotation re-orthonormalised within ORTHO_TOL."""
-    if not np.allclose(T[3], [0, 0, 0, 1]):
-        raise DriverError(path, where, f"the last row must be 0 0 0 1, got {T[3].tolist()}")
-    R = T[:3, :3]
-    off = float(np.abs(R @ R.T - np.eye(3)).max())
-    if off > ORTHO_TOL or np.linalg.det(R) <= 0:
-        raise DriverError(path, where, f"not a rotation (|R R^T - I| = {off:.2g}, det {np.linalg.det(R):.3f})")
-    U, _, Vt = np.linalg.svd(R)
-    return se3.make(U @ Vt, T[:3, 3])
 
 
 # -- OpenCV FileStorage ------------------------------------------------------------------------------------
@@ -271,8 +259,8 @@ def read_kitti_extrinsic(path: str | Path) -> dict:
     R0 = np.eye(4)
     R0[:3, :3] = _kitti_matrix(path, table, "R0_rect", (3, 3))
     Tr = np.vstack([_kitti_matrix(path, table, "Tr_velo_to_cam", (3, 4)), [0, 0, 0, 1]])
-    R0 = _rigid(path, "R0_rect", R0)
-    Tr = _rigid(path, "Tr_velo_to_cam", Tr)
+    R0 = rigid_transform(path, "R0_rect", R0)
+    Tr = rigid_transform(path, "Tr_velo_to_cam", Tr)
     offset = se3.make(np.eye(3), np.linalg.solve(P2[:, :3], P2[:, 3]))  # P2 = K [I | t]: camera 2 from camera 0
     T_cam_velo = offset @ R0 @ Tr
     return {"T_camera_scan": se3.to_rows(T_cam_velo), "T_scan_camera": se3.to_rows(se3.inverse(T_cam_velo))}
@@ -291,6 +279,6 @@ def read_matrix(path: str | Path, maps: str) -> dict:
             values.append(float(token))
         except ValueError:
             raise DriverError(path, None, f"expected 16 numbers, found {token[:40]!r}") from None
-    T = _rigid(path, maps, _finite(path, "matrix", values, 16).reshape(4, 4))
+    T = rigid_transform(path, maps, _finite(path, "matrix", values, 16).reshape(4, 4))
     T_scan_camera = T if maps == "T_scan_camera" else se3.inverse(T)
     return {maps: se3.to_rows(T), "T_scan_camera": se3.to_rows(T_scan_camera)}

@@ -136,15 +136,18 @@ def read_extrinsic(path: str | Path) -> dict:
     path = Path(path)
     key, param = _block(path, "-extrinsic")
     where = f"{key}.param.sensor_calib"
-    T = _matrix(path, where, param.get("sensor_calib"), 4, 4)
-    R = T[:3, :3]
+    T = rigid_transform(path, f"{where}.data", _matrix(path, where, param.get("sensor_calib"), 4, 4))
+    return {"T_camera_lidar": se3.to_rows(T), "T_scan_camera": se3.to_rows(se3.inverse(T))}
+
+
+def rigid_transform(path: Path, where: str, T: np.ndarray) -> np.ndarray:
+    """A calibration file's 4x4 as a rigid transform (every calibration driver's check): the last row
+    0 0 0 1, the rotation re-orthonormalised (nearest rotation, SVD) when within ORTHO_TOL of one."""
     if not np.allclose(T[3], [0, 0, 0, 1]):
-        raise DriverError(path, f"{where}.data", f"the last row must be 0 0 0 1, got {T[3].tolist()}")
+        raise DriverError(path, where, f"the last row must be 0 0 0 1, got {T[3].tolist()}")
+    R = T[:3, :3]
     off = float(np.abs(R @ R.T - np.eye(3)).max())
     if off > ORTHO_TOL or np.linalg.det(R) <= 0:
-        raise DriverError(
-            path, f"{where}.data", f"not a rotation (|R R^T - I| = {off:.2g}, det {np.linalg.det(R):.3f})"
-        )
+        raise DriverError(path, where, f"not a rotation (|R R^T - I| = {off:.2g}, det {np.linalg.det(R):.3f})")
     U, _, Vt = np.linalg.svd(R)
-    T = se3.make(U @ Vt, T[:3, 3])
-    return {"T_camera_lidar": se3.to_rows(T), "T_scan_camera": se3.to_rows(se3.inverse(T))}
+    return se3.make(U @ Vt, T[:3, 3])

@@ -8,6 +8,7 @@ the inputs: the LAS creation date is the last survey day's, not today's.
 from __future__ import annotations
 
 import datetime
+import itertools
 import json
 
 import numpy as np
@@ -59,9 +60,7 @@ def site_bounds(boxes: list[tuple], poses: list[np.ndarray]) -> tuple[np.ndarray
     summaries' ``bbox``) and poses ``T_site_scan``: each box's eight corners transformed, so no point is read."""
     lows, highs = [], []
     for (lo, hi), T in zip(boxes, poses):
-        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-        corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
-                            for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # fmt: skip
+        corners = np.array(list(itertools.product(*zip(np.asarray(lo, float), np.asarray(hi, float)))))
         site = se3.transform_points(np.asarray(T, float), corners)
         lows.append(site.min(axis=0))
         highs.append(site.max(axis=0))

@@ -12,6 +12,7 @@ stem. Everything else is listed as not used, with why. Nothing is written unless
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import sys
 import tempfile
@@ -72,6 +73,7 @@ def _number(word: str) -> bool:
     return NUMBER.fullmatch(word) is not None
 
 
+@functools.lru_cache(maxsize=None)  # one config.ini read per folder, not per scan
 def threedtk_format(folder: Path) -> str:
     """``3dtk-uos`` (3DTK's default) unless a config.ini beside the scans says ``format=xyz``."""
     ini = folder / "config.ini"
@@ -129,10 +131,10 @@ def find(folder: Path) -> Found:
                 entry["photos"] = {"files": [p.relative_to(folder).as_posix() for p in mine]}
                 claimed.update(mine)
             found.scans.append(entry)
-    used = {s["scan"]["file"] for s in found.scans}
+    used = {s["scan"]["file"] for s in found.scans} | {rel for rel, _ in found.unused}
     for path in files:
         rel = path.relative_to(folder).as_posix()
-        if rel in used or path in claimed or any(rel == u for u, _ in found.unused):
+        if rel in used or path in claimed:
             continue
         why = "a photo with no scan to go with (name it <scan>_*.jpg or put it in a folder named like the scan)" \
             if path in photos else "not a format scanflow reads"  # fmt: skip
