@@ -201,7 +201,9 @@ def _phase(line: str, current: str, scans: int) -> str:
         return "LAZ + PLY pass"
     m = re.search(r"\[(\d+)/(\d+)\] scan", line)
     if m:
-        return "E57 scans" if m.group(1) == m.group(2) else current
+        return "COPC octree + write" if m.group(1) == m.group(2) else current
+    if re.search(r"COPC: \d+ nodes", line):
+        return "E57 scans"
     m = re.search(r"E57 scan (\d+) ", line)
     if m:
         return "E57 images + close" if int(m.group(1)) == scans else current
@@ -264,6 +266,9 @@ def check_outputs(out: Path, campaign: dict) -> list[tuple[str, str, bool]]:
         with laspy.open(str(p)) as f:
             per_scan += int(f.header.point_count)
     checks.append(("per-scan LAZ points", f"{per_scan:,}", per_scan == campaign["points"]))
+    with laspy.CopcReader.open(str(out / f"{SITE_ID}.copc.laz")) as f:
+        copc = int(f.header.point_count)
+    checks.append(("COPC points (laspy COPC reader header)", f"{copc:,}", copc == campaign["points"]))
     with open(out / f"{SITE_ID}.ply", "rb") as f:
         head = f.read(4096).decode("ascii", "replace")
     ply = int(re.search(r"element vertex (\d+)", head).group(1))
@@ -327,7 +332,7 @@ def main(argv=None) -> int:
         for phase, mb in run["phases_mb"].items():
             print(f"| {phase} | {mb:.0f} |")
         print("\n| output | MB | bytes/point |\n|---|---:|---:|")
-        files = [f"{SITE_ID}.laz", f"{SITE_ID}.ply", f"{SITE_ID}.e57", "scans", "matrices", "frames", "export.json"]
+        files = [f"{SITE_ID}.laz", f"{SITE_ID}.copc.laz", f"{SITE_ID}.ply", f"{SITE_ID}.e57", "scans", "matrices", "frames", "export.json"]
         for name in files:
             size = _size(out / name)
             label = name + ("/ (per-scan LAZ)" if name == "scans" else "/" if (out / name).is_dir() else "")

@@ -2,8 +2,9 @@
 
 data/ holds:
   raw/               every raw file the site config names (scans, pose files, logs, photos, calibration)
-  model/             the registered model: <site>.laz (merged, coloured, CRS) and <site>.e57 (scans in
-                     their own frames with poses, plus the photos)
+  model/             the registered model: <site>.laz (merged, coloured, CRS), the same as
+                     <site>.copc.laz (COPC, for streaming viewers) and <site>.e57 (scans in their own
+                     frames with poses, plus the photos)
   matrices/, frames/ T_site_scan per scan as text and as 3DTK .frames/.pose
   report/            index.html, floorplan.png/.svg, metrics.json, export.json
   config/<site>.yaml the site config the run used
@@ -129,7 +130,7 @@ def deposit(raw: list[str], raw_names: list[str], raw_root: str, model: list[str
         "metadata/ads.txt": archive_metadata.render_text(ads).encode(),
     }
     viewer_dir = Path(out_bag).with_name(".viewer.part")
-    xyz, rgb = viewer_points(next(p for p in model if p.endswith(".laz")), params["viewer_max_points"], params["seed"])
+    xyz, rgb = viewer_points(next(p for p in model if p.endswith(".laz") and not p.endswith(".copc.laz")), params["viewer_max_points"], params["seed"])
     positions = {s: np.asarray(T, float)[:3, 3] for s, T in read_poses(poses).items()}
     shown = write_viewer(viewer_dir, xyz, rgb, title=site["name"], scan_positions=positions,
                          max_points=params["viewer_max_points"], seed=params["seed"])  # fmt: skip

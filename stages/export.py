@@ -3,6 +3,7 @@
 Writes, from the scans (coloured where the camera chain ran), their poses (``global`` where the
 site was registered) and the undistorted photos:
   <site>.laz           every placed scan in the site frame, LAS 1.4 point format 7, CRS as WKT
+  <site>.copc.laz      the same points as COPC (an octree of LAZ chunks: streamed by region and level)
   scans/<scan>.laz     the same per scan
   <site>.ply           binary PLY of the merged model (xyz, rgb, reflectance, scan index)
   <site>.e57           every scan in its own frame with its pose, grid, intensity, colour, plus the
@@ -23,6 +24,7 @@ import numpy as np
 from drivers.threedtk import write_frames, write_pose
 from scanflow import export as ex
 from scanflow import se3
+from scanflow.copc import CopcWriter
 from scanflow.camera import T_scan_camera_at
 from scanflow.e57_export import E57Image, E57Scan, write_e57
 from scanflow.errors import ScanflowError
@@ -87,7 +89,7 @@ def export_model(**kwargs) -> None:
 
 def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pose_source: str, site: dict, days: list[dict],
                  instruments: dict, scan_days: dict, cameras: dict, extrinsics: dict,
-                 out_e57: str, out_laz: str, out_ply: str, out_scans: str, out_matrices: str, out_frames: str,
+                 out_e57: str, out_laz: str, out_copc: str, out_ply: str, out_scans: str, out_matrices: str, out_frames: str,
                  out_summary: str) -> None:  # fmt: skip
     import laspy
 
@@ -119,7 +121,9 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
 
     tmp_scans, tmp_matrices, tmp_frames = (_folder(Path(p), parts) for p in (out_scans, out_matrices, out_frames))
     counts = {}
-    with atomic_path(out_laz) as tmp_laz, atomic_path(out_ply) as tmp_ply:
+    spill = _folder(Path(out_copc).with_name(f"{Path(out_copc).name}.buckets"), parts)
+    with atomic_path(out_laz) as tmp_laz, atomic_path(out_ply) as tmp_ply, atomic_path(out_copc) as tmp_copc:
+        copc = CopcWriter(tmp_copc, header, low, high, total, spill)
         with laspy.open(str(tmp_laz), mode="w", header=header, do_compress=True) as merged, open(tmp_ply, "wb") as ply:
             stream = ex.PlyStream(ply, total, [f"scanflow export of {site['id']}: site frame, metres",
                                                f"scan_index k is scan {{k}} of: {' '.join(ids)}"]
@@ -135,6 +139,7 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                 points = ex.registered_points(header, scan, T, k + 1, ex.gps_standard_seconds(acquired[k]),
                                               coloured, path, reflectance_range=ranges[scan_id][:2])  # fmt: skip
                 merged.write_points(points)
+                copc.add(points)
                 with laspy.open(str(tmp_scans / f"{scan_id}.laz"), mode="w", header=header, do_compress=True) as one:
                     one.write_points(points)
                 stream.write(se3.transform_points(T, scan.xyz), scan.rgb, scan.reflectance, k + 1,
@@ -146,6 +151,10 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                                    "coloured": int(coloured.sum()) if coloured is not None else 0}  # fmt: skip
                 log.info("[%d/%d] %s: %d points", n, len(kept), scan_id, len(scan.xyz))
             stream.close()
+        log.info("COPC: building the octree of %d points (%d buckets)", total, len(copc.buckets))
+        copc_summary = copc.close()
+        shutil.rmtree(spill)
+        log.info("COPC: %d nodes on levels %d..%d", copc_summary["nodes"], *copc_summary["levels"])
 
         def e57_scans():  # read again, one at a time: the E57 writer consumes them lazily
             for k in kept:
@@ -180,6 +189,7 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                 "offset_m": offset.tolist(), "site_bbox_m": {"min": low.tolist(), "max": high.tolist()},
                 "intensity_from_reflectance": {s: {"range": list(r[:2]), "how": r[2]} for s, r in ranges.items()},
                 "extra_bytes": [n for n, _, _ in ex.EXTRA_DIMS]},
+        "copc": copc_summary,
     })  # fmt: skip
 
 
@@ -207,7 +217,8 @@ def _from_cli(a: dict) -> dict:
         scans=a["scans"], summaries=a["summaries"], poses=a["poses"], pose_source=Path(a["poses"]).stem,
         site=config["site"], days=config["days"], instruments=config["site"].get("instruments", {}),
         scan_days={s["id"]: s["day"] for s in scans(config)}, cameras=cameras, extrinsics=day_files(a["extrinsic"]),
-        out_e57=str(out / f"{site_id}.e57"), out_laz=str(out / f"{site_id}.laz"), out_ply=str(out / f"{site_id}.ply"),
+        out_e57=str(out / f"{site_id}.e57"), out_laz=str(out / f"{site_id}.laz"),
+        out_copc=str(out / f"{site_id}.copc.laz"), out_ply=str(out / f"{site_id}.ply"),
         out_scans=str(out / "scans"), out_matrices=str(out / "matrices"), out_frames=str(out / "frames"),
         out_summary=str(out / "export.json"),
     )
@@ -221,12 +232,12 @@ def _from_snakemake(smk) -> dict:
         instruments=smk.config["site"].get("instruments", {}), scan_days=dict(smk.params.scan_days),
         cameras={s: (f, str(Path(f).with_suffix(""))) for s, f in zip(smk.params.photo_scans, smk.input.photos)},
         extrinsics=dict(zip(smk.params.extrinsic_days, smk.input.extrinsics)),
-        out_e57=o.e57, out_laz=o.laz, out_ply=o.ply, out_scans=o.scans, out_matrices=o.matrices,
+        out_e57=o.e57, out_laz=o.laz, out_copc=o.copc, out_ply=o.ply, out_scans=o.scans, out_matrices=o.matrices,
         out_frames=o.frames, out_summary=o.summary,
     )
 
 
-OUTPUTS = ("out_e57", "out_laz", "out_ply", "out_scans", "out_matrices", "out_frames", "out_summary")
+OUTPUTS = ("out_e57", "out_laz", "out_copc", "out_ply", "out_scans", "out_matrices", "out_frames", "out_summary")
 
 if __name__ == "__main__":
     main("export", export_model, build_parser, _from_cli, _from_snakemake, OUTPUTS, globals().get("snakemake"))

@@ -1,5 +1,6 @@
 """Shared fixtures: where the real data sets are (and a skip with a clear message where they are not), and
-the tiny simulated site run once per session for the tests that need it."""
+the tiny simulated site run once per session for the tests that need it, and the check that a COPC
+file holds what its plain LAZ holds."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -95,3 +97,69 @@ def tiny_imported() -> Path:
         if proc.returncode != 0:
             pytest.fail(f"generating results/tiny up to its imports failed:\n{(proc.stdout + proc.stderr)[-3000:]}")
     return results
+
+
+def _sorted_records(array) -> np.ndarray:
+    """Point records in one order whatever order a file stored them in (for comparing two files)."""
+    order = np.lexsort([array[f] for f in ("intensity", "gps_time", "point_source_id", "Z", "Y", "X")])
+    return array[order]
+
+
+def check_copc_matches_laz(copc_path: Path, laz_path: Path) -> dict:
+    """The COPC file holds the LAZ's points, header and VLRs, and answers queries by bounds and level as
+    the COPC spec says: laspy's COPC reader and copclib (an independent implementation) both read it."""
+    import copclib
+    import laspy
+
+    laz = laspy.read(laz_path)
+    with laspy.CopcReader.open(str(copc_path)) as reader:
+        header, info = reader.header, reader.copc_info
+        assert header.point_count == laz.header.point_count
+        assert np.array_equal(header.offsets, laz.header.offsets) and np.array_equal(header.scales, laz.header.scales)
+        assert header.parse_crs().equals(laz.header.parse_crs())
+        assert list(header.point_format.extra_dimension_names) == list(laz.header.point_format.extra_dimension_names)
+        ours = {(v.record_id): v.record_data for v in header.vlrs if v.user_id == "scanflow"}
+        assert ours == {v.record_id: v.record_data for v in laz.header.vlrs if v.user_id == "scanflow"}
+        assert np.allclose(header.mins, laz.header.mins) and np.allclose(header.maxs, laz.header.maxs)
+        everything = reader.query()
+        assert _sorted_records(everything.array).tobytes() == _sorted_records(laz.points.array).tobytes()
+        # by bounds: the middle of the model in x and y, every height
+        low, high = laz.header.mins, laz.header.maxs
+        box_low, box_high = low + (high - low) * [0.3, 0.3, 0.0], low + (high - low) * [0.7, 0.7, 1.0]
+        part = reader.query(bounds=laspy.copc.Bounds(box_low, box_high))
+        xyz = np.column_stack([laz.x, laz.y, laz.z])
+        inside = np.all((xyz >= box_low) & (xyz <= box_high), axis=1)
+        assert 0 < len(part) < len(laz.points)
+        assert _sorted_records(part.array).tobytes() == _sorted_records(laz.points.array[inside]).tobytes()
+        # by level: level 0 is a thinned copy, at most one point per root cell; the levels add up to all
+        root = reader.query(level=0)
+        cell = 2 * info.halfsize / 128
+        corner = info.center - info.halfsize
+        cells = np.floor((np.column_stack([root.x, root.y, root.z]) - corner) / cell).astype(np.int64)
+        if len(root) < len(laz.points):
+            assert len(np.unique(cells, axis=0)) == len(root)
+        levels = [len(reader.query(level=d)) for d in range(0, 14)]
+        assert sum(levels) == len(laz.points)
+    # copclib: every node's points lie inside its voxel, every node's parent is in the hierarchy
+    copc = copclib.FileReader(str(copc_path))
+    nodes = copc.GetAllNodes()
+    keys = {(n.key.d, n.key.x, n.key.y, n.key.z) for n in nodes}
+    cube = copc.copc_config.copc_info  # the spec's cube (copclib's Box(key, header) assumes one at the header's min)
+    corner = np.array([cube.center_x, cube.center_y, cube.center_z]) - cube.halfsize
+    eps = 1e-9 + copc.copc_config.las_header.scale.x
+    for n in nodes:
+        d, x, y, z = n.key.d, n.key.x, n.key.y, n.key.z
+        assert d == 0 or (d - 1, x // 2, y // 2, z // 2) in keys
+        size = 2 * cube.halfsize / 2**d
+        points = copc.GetPoints(n)
+        xyz = np.column_stack([np.asarray(points.x), np.asarray(points.y), np.asarray(points.z)])
+        assert len(xyz) == n.point_count
+        low = corner + size * np.array([x, y, z])
+        assert np.all(xyz >= low - eps) and np.all(xyz <= low + size + eps)
+    assert sum(n.point_count for n in nodes) == len(laz.points)
+    return {"nodes": len(nodes), "levels": levels}
+
+
+@pytest.fixture
+def copc_matches_laz():
+    return check_copc_matches_laz

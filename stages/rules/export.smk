@@ -9,6 +9,7 @@ rule export:
     output:
         e57=f"{EXPORT}/{SITE}.e57",
         laz=f"{EXPORT}/{SITE}.laz",
+        copc=f"{EXPORT}/{SITE}.copc.laz",
         ply=f"{EXPORT}/{SITE}.ply",
         scans=directory(f"{EXPORT}/scans"),
         matrices=directory(f"{EXPORT}/matrices"),

@@ -82,6 +82,15 @@ def test_laz_has_every_point_with_colour_and_crs():
     assert one.header.point_count == len(imported)
 
 
+def test_copc_is_the_merged_model_streamable_by_bounds_and_level(copc_matches_laz):
+    """Issue #18: the COPC beside the plain LAZ holds its points, CRS, extra bytes and scan table."""
+    found = copc_matches_laz(EXPORT / "demo.copc.laz", EXPORT / "demo.laz")
+    summary = json.loads((EXPORT / "export.json").read_text())["copc"]
+    assert found["nodes"] == summary["nodes"] > 8 and summary["points"] == sum(found["levels"])
+    assert found["levels"][0] < summary["points"] / 10  # the root is a thinned copy a viewer starts with
+    assert (DEMO / "deposit" / "data" / "model" / "demo.copc.laz").is_file()
+
+
 def test_ply_matrices_and_frames_agree_with_the_global_poses():
     from plyfile import PlyData
 

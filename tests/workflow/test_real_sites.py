@@ -74,8 +74,9 @@ def test_site_runs_through_the_deposit(finished, site):
     assert metrics["import"]["scans"] == exported["scans"] >= 1 and exported["left_out"] == []
     assert (results / "report" / "index.html").stat().st_size > 1000
     assert (results / "deposit" / "bagit.txt").is_file()
-    for suffix in (".laz", ".e57", ".ply"):
+    for suffix in (".laz", ".copc.laz", ".e57", ".ply"):
         assert (results / "export" / f"{results.name}{suffix}").stat().st_size > 1000
+    assert (results / "deposit" / "data" / "model" / f"{results.name}.copc.laz").is_file()
 
 
 def test_camera_only_site_stops_after_its_intrinsics(finished):
@@ -86,7 +87,7 @@ def test_camera_only_site_stops_after_its_intrinsics(finished):
     assert sorted(p.name for p in results.iterdir()) == ["benchmarks", "camera", "logs"]
 
 
-def test_autzen_exports_in_its_crs_with_the_input_coordinates(finished, shared_data):
+def test_autzen_exports_in_its_crs_with_the_input_coordinates(finished, shared_data, copc_matches_laz):
     """Oregon GIC Lambert feet, 637 000 / 849 000 from the origin: the LAS offsets come from the data."""
     source = laspy.read(shared_data("pdal_las_laz_ptx_samples") / "autzen_trim.laz")
     results = finished("autzen")
@@ -102,6 +103,9 @@ def test_autzen_exports_in_its_crs_with_the_input_coordinates(finished, shared_d
     # LAS intensity from the source's declared 16-bit range: the same numbers
     assert exported["las"]["intensity_from_reflectance"]["autzen-laz"] == {"range": [0.0, 65535.0], "how": "declared"}
     assert np.array_equal(np.asarray(out.intensity), np.asarray(source.intensity))
+    # the COPC: the same points, CRS and VLRs, by bounds and by level
+    found = copc_matches_laz(results / "export" / "autzen.copc.laz", results / "export" / "autzen.laz")
+    assert found["nodes"] >= 1 and exported["copc"]["points"] == 110_000
 
 
 def test_pjlab_intensities_keep_their_8_bit_range(finished, shared_data):
@@ -135,7 +139,7 @@ def write_las14_pf7(path: Path, n: int = 20_000, seed: int = 3) -> laspy.LasData
     return laspy.read(path)
 
 
-def test_a_16_bit_intensity_las_14_site_keeps_order_and_range(tmp_path):
+def test_a_16_bit_intensity_las_14_site_keeps_order_and_range(tmp_path, copc_matches_laz):
     raw = tmp_path / "raw"
     raw.mkdir()
     source = write_las14_pf7(raw / "station1.las")
@@ -152,6 +156,7 @@ def test_a_16_bit_intensity_las_14_site_keeps_order_and_range(tmp_path):
     assert np.array_equal(np.asarray(out.intensity), np.asarray(source.intensity))  # 0..65535 kept as it is
     vlr = [v for v in out.header.vlrs if v.user_id == "scanflow" and v.record_id == 2][0]
     assert json.loads(vlr.record_data)["intensity_from_reflectance"]["station1"]["range"] == [0.0, 65535.0]
+    copc_matches_laz(export / "las14-site.copc.laz", export / "las14-site.laz")  # the same records, so intensities
     # colour: the 16-bit source read as its top 8 bits, written back as 16 bits (x 257)
     assert np.array_equal(np.asarray(out.red), (np.asarray(source.red) >> 8) * 257)
     import pye57
