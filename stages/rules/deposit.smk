@@ -1,7 +1,11 @@
 rule deposit:
     input:
         raw=[raw(name) for name in DEPOSIT_RAW_NAMES],
-        model=[f"{EXPORT}/{SITE}.laz", f"{EXPORT}/{SITE}.copc.laz", f"{EXPORT}/{SITE}.e57"],
+        model=[
+            f"{EXPORT}/{SITE}.laz",
+            f"{EXPORT}/{SITE}.copc.laz",
+            f"{EXPORT}/{SITE}.e57",
+        ],
         matrices=f"{EXPORT}/matrices",
         frames=f"{EXPORT}/frames",
         report=[
