@@ -22,7 +22,7 @@ import logging
 from scanflow import lum, se3
 from scanflow.errors import ScanflowError
 from scanflow.files import read_json, write_json
-from scanflow.scanfile import read_scan
+from scanflow.scan_store import ScanStore
 from scanflow.stage import main
 
 log = logging.getLogger("scanflow.global_registration")
@@ -49,11 +49,17 @@ def global_registration(scans: list[str], scan_ids: list[str], initial: str, gra
     if left_out:
         log.warning("not connected to the reference scan %s over the graph, left out of the global poses: %s",
                     reference, ", ".join(left_out))
+    # One full scan at a time: each is reduced as it is read (the optimiser's own reduction, which leaves
+    # a reduced cloud as it is), so memory holds the reduced campaign and one scan.
+    store = ScanStore(dict(zip(scan_ids, scans)), capacity=1)
     points = {}
-    for path, sid in zip(scans, scan_ids):
+    for sid in scan_ids:
         if sid in component:
-            points[sid] = read_scan(path).xyz
-            log.info("read %s: %d points", sid, len(points[sid]))
+            full = store.xyz(sid)
+            points[sid] = lum.reduce_points(full, p.voxel_m, p.max_range_m)
+            log.info("read %s: %d points, %d reduced", sid, len(full), len(points[sid]))
+            del full
+    store.clear()
     solved, report = lum.optimise_scans(points, {s: poses[s] for s in component}, edges, reference, p,
                                         workers=threads)
     for entry in report["edges"]:

@@ -21,7 +21,7 @@ from scanflow.errors import ScanflowError
 from scanflow.files import read_json, read_poses, write_json, write_poses
 from scanflow.icp import IcpParams, overlap_residual, register_pair
 from scanflow.pairgraph import chain_poses, sequential_pairs
-from scanflow.scanfile import read_scan
+from scanflow.scan_store import ScanStore
 from scanflow.stage import main
 
 
@@ -73,7 +73,9 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
     reference = scan_ids[0]
     if reference not in init:
         raise ScanflowError(initial, reference, "the initial poses do not hold the reference scan")
-    xyz = {s: read_scan(path).xyz for s, path in zip(scan_ids, scans)}
+    # A pair at a time, not the campaign: sequential pairs share a scan, so two in memory read each once.
+    store = ScanStore(dict(zip(scan_ids, scans)), capacity=2)
+    xyz = store.xyz
     records = []
     order = {s: k for k, s in enumerate(scan_ids)}
     placed = {reference: init[reference]}  # ICP poses so far, for absolute starts
@@ -90,11 +92,11 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
             # relative: the previous scan's correction carries over to the next (3DTK's sequential ICP);
             # absolute: each scan starts at its own initial pose (turntable angles do not accumulate errors)
             start = placed[a] if not relative and a in placed else init[a]
-            result = register_pair(xyz[a], xyz[b], se3.inverse(start) @ init[b], icp_params)
+            result = register_pair(xyz(a), xyz(b), se3.inverse(start) @ init[b], icp_params)
             record = item | {"start": source} | result.record()
         else:
             P = fallback_poses[source]
-            result = coarse_to_fine(xyz[a], xyz[b], se3.inverse(P[a]) @ P[b], icp_params, schedule)
+            result = coarse_to_fine(xyz(a), xyz(b), se3.inverse(P[a]) @ P[b], icp_params, schedule)
             record = item | {"start": source} | result.record()
         if record["status"] == "registered" and b not in placed and a in placed:
             placed[b] = placed[a] @ result.T_a_b
@@ -115,7 +117,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
             P = fallback_poses[source]
             near = sorted((s for s in poses if s in P), key=lambda s: np.linalg.norm(P[s][:3, 3] - P[b][:3, 3]))
             for a in near[: params["reconnect_candidates"]]:
-                result = coarse_to_fine(xyz[a], xyz[b], se3.inverse(P[a]) @ P[b], icp_params, schedule)
+                result = coarse_to_fine(xyz(a), xyz(b), se3.inverse(P[a]) @ P[b], icp_params, schedule)
                 record = {"pair": [a, b] if order[a] < order[b] else [b, a], "kind": "reconnect", "start": source}
                 if order[a] > order[b] and result.T_a_b is not None:
                     result.T_a_b = se3.inverse(result.T_a_b)
@@ -134,7 +136,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
         a, b = record["pair"]
         if record["status"] != "failed" or a not in poses or b not in poses:
             continue
-        result = register_pair(xyz[a], xyz[b], se3.inverse(poses[a]) @ poses[b], icp_params)
+        result = register_pair(xyz(a), xyz(b), se3.inverse(poses[a]) @ poses[b], icp_params)
         if result.status == "registered":
             log.info("pair %s-%s again from the chained poses: registered, overlap %.1f%%", a, b, 100 * result.overlap)
             attempts.append(record)
@@ -150,7 +152,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
         entry = {"pair": [a, b]}
         for name, sol in solutions.items():
             if a in sol and b in sol:
-                entry[name] = overlap_residual(xyz[a], xyz[b], se3.inverse(sol[a]) @ sol[b], residual["max_range_m"],
+                entry[name] = overlap_residual(xyz(a), xyz(b), se3.inverse(sol[a]) @ sol[b], residual["max_range_m"],
                                                residual["max_distance_m"])  # fmt: skip
         if "icp" in entry:
             entry |= {"kept_fraction": entry["icp"]["kept_fraction"], "mean_m": entry["icp"]["mean_m"]}
@@ -163,6 +165,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
     write_json(out_pairs, {"initial_source": initial_source, "pairs": records, "overlap_residual": residuals,
                            "failed": failed, "unplaced": lost, "attempts": attempts, "parameters": params})  # fmt: skip
     write_poses(out_poses, poses)
+    log.info("scans read %d times, at most %d at once", store.loads, store.peak_live)
 
 
 def build_parser() -> argparse.ArgumentParser:
