@@ -136,18 +136,46 @@ def constraint_ratio(a: o3d.geometry.PointCloud, b: o3d.geometry.PointCloud, T: 
     return float(ev[0] / ev[-1]) if ev[-1] > 0 else 0.0
 
 
+RESIDUAL_SAMPLE = 250_000  # points of b queried per pair: the figures' standard errors stay below 0.1 % and 0.01 mm
+
+
 def overlap_residual(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b: np.ndarray, max_range_m: float = 5.0,
-                     max_distance_m: float = 0.25) -> dict:  # fmt: skip
-    """3DTK's judgement of a pair (shared/data/3dtk_dat/REFERENCE_slam6d.md): points of both scans within
-    ``max_range_m`` at full resolution, b moved into a's frame, for every point of b its nearest point
-    of a; distances below ``max_distance_m`` kept: the kept fraction and their mean distance (None when
-    nothing is kept: the scans do not overlap)."""
+                     max_distance_m: float = 0.25, sample: int = RESIDUAL_SAMPLE) -> dict:  # fmt: skip
+    """3DTK's judgement of a pair (shared/data/3dtk_dat/REFERENCE_slam6d.md), see ``overlap_residuals``."""
+    return overlap_residuals(a_xyz, b_xyz, {"T": T_a_b}, max_range_m, max_distance_m, sample)["T"]
+
+
+def overlap_residuals(a_xyz: np.ndarray, b_xyz: np.ndarray, transforms: dict, max_range_m: float = 5.0,
+                      max_distance_m: float = 0.25, sample: int = RESIDUAL_SAMPLE) -> dict:  # fmt: skip
+    """3DTK's judgement of a pair under each of ``transforms`` (name -> T_a_b): points of both scans
+    within ``max_range_m``, b moved into a's frame, for each point of b its nearest point of a at full
+    resolution; distances below ``max_distance_m`` kept: the kept fraction and their mean distance (None
+    when nothing is kept: the scans do not overlap).
+
+    At most ``sample`` points of b are asked, every k-th in scan order (all of them up to that many, so
+    scans of a few hundred thousand points get 3DTK's exact figures); a stays whole, since its density is
+    what the distances measure, but only the part that some asked point could reach gets a k-d tree, one
+    per pair for all the transforms. For 10 M-point scans this is the difference between a minute and
+    a few seconds."""
     from scipy.spatial import cKDTree
 
-    a = a_xyz[np.linalg.norm(a_xyz, axis=1) < max_range_m]
-    b = b_xyz[np.linalg.norm(b_xyz, axis=1) < max_range_m]
-    b_in_a = b @ np.asarray(T_a_b)[:3, :3].T + np.asarray(T_a_b)[:3, 3]
-    d, _ = cKDTree(a).query(b_in_a, k=1, distance_upper_bound=max_distance_m, workers=-1)
-    kept = d < max_distance_m
-    return {"kept_fraction": float(kept.mean()) if len(kept) else 0.0,
-            "mean_m": float(d[kept].mean()) if kept.any() else None, "points": int(len(b))}  # fmt: skip
+    a = a_xyz[np.einsum("ij,ij->i", a_xyz, a_xyz) < max_range_m**2]
+    b = b_xyz[np.einsum("ij,ij->i", b_xyz, b_xyz) < max_range_m**2]
+    asked = b[:: max(1, -(-len(b) // sample))]
+    moved = {name: asked @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3] for name, T in transforms.items()}
+    if len(asked) and len(a):
+        everywhere = np.vstack(list(moved.values()))
+        low, high = everywhere.min(axis=0) - max_distance_m, everywhere.max(axis=0) + max_distance_m
+        a = a[np.all((a >= low) & (a <= high), axis=1)]
+    tree = cKDTree(a, leafsize=32, balanced_tree=False, compact_nodes=False) if len(a) else None  # 2-3x faster to build
+    out = {}
+    for name, b_in_a in moved.items():
+        if tree is None or not len(b_in_a):
+            d = np.full(len(b_in_a), np.inf)
+        else:
+            d, _ = tree.query(b_in_a, k=1, distance_upper_bound=max_distance_m, workers=-1)
+        kept = d < max_distance_m
+        out[name] = {"kept_fraction": float(kept.mean()) if len(kept) else 0.0,
+                     "mean_m": float(d[kept].mean()) if kept.any() else None, "points": int(len(b)),
+                     "asked": int(len(asked))}  # fmt: skip
+    return out

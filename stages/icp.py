@@ -19,7 +19,7 @@ import numpy as np
 from scanflow import se3
 from scanflow.errors import ScanflowError
 from scanflow.files import read_json, read_poses, write_json, write_poses
-from scanflow.icp import IcpParams, overlap_residual, register_pair
+from scanflow.icp import IcpParams, overlap_residuals, register_pair
 from scanflow.pairgraph import chain_poses, sequential_pairs
 from scanflow.scan_store import ScanStore
 from scanflow.stage import main
@@ -150,10 +150,9 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
     residuals = []
     for a, b in sequential_pairs(scan_ids):
         entry = {"pair": [a, b]}
-        for name, sol in solutions.items():
-            if a in sol and b in sol:
-                entry[name] = overlap_residual(xyz(a), xyz(b), se3.inverse(sol[a]) @ sol[b], residual["max_range_m"],
-                                               residual["max_distance_m"])  # fmt: skip
+        transforms = {name: se3.inverse(sol[a]) @ sol[b] for name, sol in solutions.items() if a in sol and b in sol}
+        if transforms:
+            entry |= overlap_residuals(xyz(a), xyz(b), transforms, residual["max_range_m"], residual["max_distance_m"])
         if "icp" in entry:
             entry |= {"kept_fraction": entry["icp"]["kept_fraction"], "mean_m": entry["icp"]["mean_m"]}
             entry["difference_m"] = {n: entry["icp"]["mean_m"] - entry[n]["mean_m"] for n in solutions
