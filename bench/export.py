@@ -298,6 +298,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-rss-gb", type=float, default=4.0, help="the peak-memory target (GB = 2^30 bytes; default 4)")
     p.add_argument("--workdir", help="generate and export here (kept) instead of a temporary folder")
     p.add_argument("--keep", action="store_true", help="keep the temporary folder (its path is printed)")
+    p.add_argument("--chunk-points", type=int, help="the export's points per write chunk (default: the stage's)")
     a = p.parse_args(argv)
     if a.scans < PHOTO_SCANS or a.points_per_scan < 100:
         p.error(f"need at least {PHOTO_SCANS} scans of at least 100 points")
@@ -312,7 +313,8 @@ def main(argv=None) -> int:
         print(f"generated {campaign['scans']} scans x {a.points_per_scan:,} points (grid {campaign['grid'][0]} x "
               f"{campaign['grid'][1]}), {campaign['images']} photos, {inputs / 1e6:.0f} MB in {work}: "
               f"{gen_wall:.1f} s wall, {gen_cpu:.1f} s CPU", flush=True)  # fmt: skip
-        run = run_export(campaign["args"], campaign["scans"], work / "export.log")
+        args = campaign["args"] + (["--chunk-points", str(a.chunk_points)] if a.chunk_points else [])
+        run = run_export(args, campaign["scans"], work / "export.log")
         if run["returncode"] != 0:
             print(f"export failed (exit {run['returncode']}):\n{run['log'][-3000:]}")
             return 1

@@ -18,6 +18,7 @@ from scanflow.errors import ScanflowError
 from scanflow.scan import Scan
 
 SCALE_M = 1e-4  # LAS integer step: 0.1 mm, well below the scanner's few-mm noise
+CHUNK_POINTS = 2_000_000  # points converted and written at a time: a 10 M-point scan is five chunks
 SOFTWARE = "scanflow 0.1.0"
 LAS_POINT_FORMAT = 7  # LAS 1.4: xyz, intensity, gps_time, RGB (16 bit); 8 would add NIR, which we lack
 # Extra bytes, documented in the LAS file's Extra Bytes VLR and in docs/export.md.
@@ -150,17 +151,18 @@ def gps_standard_seconds(iso: str | None) -> float:
 
 
 def registered_points(header, scan: Scan, T_site_scan: np.ndarray, source_id: int, gps_time: float,
-                      coloured: np.ndarray | None, path: str, reflectance_range=(0.0, 1.0)):  # fmt: skip
+                      coloured: np.ndarray | None, path: str, reflectance_range=(0.0, 1.0), first: int = 0):  # fmt: skip
     """One scan as a LAS point record in the site frame. ``coloured``: which points a photo coloured
     (None: no photo coloured this scan; its RGB is the source's own where it has one, else 0).
     ``reflectance_range``: the source's range of the scan's reflectance, mapped onto the 16-bit
-    intensity (the raw values stay in the ``reflectance`` extra bytes)."""
+    intensity (the raw values stay in the ``reflectance`` extra bytes). ``first``: the index of the
+    scan's first point here, when ``scan`` is a part of it (for the messages)."""
     import laspy
 
     xyz = np.asarray(scan.xyz, dtype=float)
     if not np.isfinite(xyz).all():
         bad = int(np.flatnonzero(~np.isfinite(xyz).all(axis=1))[0])
-        raise ScanflowError(path, f"vertex {bad}", "coordinate is NaN or infinite")
+        raise ScanflowError(path, f"vertex {first + bad}", "coordinate is NaN or infinite")
     site = se3.transform_points(T_site_scan, xyz)
     if np.abs(site - header.offsets).max(initial=0.0) >= LAS_REACH_M:
         raise ScanflowError(path, "x y z", f"a site coordinate lies more than {LAS_REACH_M:.0f} m from the LAS "

@@ -38,6 +38,13 @@ class Scan:
     def __len__(self) -> int:
         return int(self.xyz.shape[0])
 
+    def part(self, start: int, stop: int) -> "Scan":
+        """Points ``start:stop`` with their fields (views, no copy); pose and meta are the scan's."""
+        cut = lambda a: None if a is None else a[start:stop]  # noqa: E731
+        return Scan(xyz=self.xyz[start:stop], reflectance=cut(self.reflectance), row=cut(self.row),
+                    column=cut(self.column), rgb=cut(self.rgb), time=cut(self.time), pose=self.pose,
+                    meta=self.meta)  # fmt: skip
+
     @property
     def fields(self) -> list[str]:
         """Names of the fields present, ``x, y, z`` first."""

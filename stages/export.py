@@ -90,9 +90,11 @@ def export_model(**kwargs) -> None:
 def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pose_source: str, site: dict, days: list[dict],
                  instruments: dict, scan_days: dict, cameras: dict, extrinsics: dict,
                  out_e57: str, out_laz: str, out_copc: str, out_ply: str, out_scans: str, out_matrices: str, out_frames: str,
-                 out_summary: str) -> None:  # fmt: skip
+                 out_summary: str, chunk_points: int = ex.CHUNK_POINTS) -> None:  # fmt: skip
     import laspy
 
+    if not isinstance(chunk_points, int) or chunk_points < 1:
+        raise ScanflowError(None, "--chunk-points", f"expected a whole number of points >= 1, got {chunk_points!r}")
     imports = [read_json(p) for p in summaries]
     ids = [s["scan_id"] for s in imports]
     placed = read_poses(poses)
@@ -136,14 +138,19 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                     raise ScanflowError(path, "vertex", f"{len(scan.xyz)} points, the import summary says "
                                         f"{imports[k]['points']}")  # fmt: skip
                 coloured = ex.coloured_mask(scan, scan.meta.get("colour"), path)
-                points = ex.registered_points(header, scan, T, k + 1, ex.gps_standard_seconds(acquired[k]),
-                                              coloured, path, reflectance_range=ranges[scan_id][:2])  # fmt: skip
-                merged.write_points(points)
-                copc.add(points)
+                gps = ex.gps_standard_seconds(acquired[k])
                 with laspy.open(str(tmp_scans / f"{scan_id}.laz"), mode="w", header=header, do_compress=True) as one:
-                    one.write_points(points)
-                stream.write(se3.transform_points(T, scan.xyz), scan.rgb, scan.reflectance, k + 1,
-                             coloured if coloured is not None else 0)  # fmt: skip
+                    for start in range(0, len(scan.xyz), chunk_points):  # a chunk's records, not a scan's
+                        part = scan.part(start, start + chunk_points)
+                        mask = None if coloured is None else coloured[start : start + chunk_points]
+                        points = ex.registered_points(header, part, T, k + 1, gps, mask, path,
+                                                      reflectance_range=ranges[scan_id][:2], first=start)  # fmt: skip
+                        merged.write_points(points)
+                        one.write_points(points)
+                        copc.add(points)
+                        stream.write(se3.transform_points(T, part.xyz), part.rgb, part.reflectance, k + 1,
+                                     mask if mask is not None else 0)  # fmt: skip
+                        del points, part
                 (tmp_matrices / f"{scan_id}.txt").write_text(ex.matrix_text(scan_id, T))
                 write_frames(tmp_frames / f"{scan_id}.frames", [(T, 3 if pose_source == "global" else 1)])
                 write_pose(tmp_frames / f"{scan_id}.pose", T)
@@ -203,6 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="undistort summaries (results/<site>/undistort/<scan>.json; photos in the folder beside)")
     p.add_argument("--extrinsic", nargs="*", default=[], metavar="DAY=FILE", help="results/<site>/camera/extrinsics/<day>.json")
     p.add_argument("--out", required=True, help="the export folder (results/<site>/export)")
+    p.add_argument("--chunk-points", type=int, default=ex.CHUNK_POINTS,
+                   help=f"points converted and written at a time (default {ex.CHUNK_POINTS:,})")
     return p
 
 
@@ -220,7 +229,7 @@ def _from_cli(a: dict) -> dict:
         out_e57=str(out / f"{site_id}.e57"), out_laz=str(out / f"{site_id}.laz"),
         out_copc=str(out / f"{site_id}.copc.laz"), out_ply=str(out / f"{site_id}.ply"),
         out_scans=str(out / "scans"), out_matrices=str(out / "matrices"), out_frames=str(out / "frames"),
-        out_summary=str(out / "export.json"),
+        out_summary=str(out / "export.json"), chunk_points=a["chunk_points"],
     )
 
 
