@@ -10,7 +10,8 @@ each job's wall time, CPU time and peak resident set, and prints
 - per N, per stage: jobs, wall and CPU time, peak memory of its largest job, and the stage's time per
   scan (per-scan stages: one job a scan) or per pair (campaign stages that walk the pairs: FBR, ICP);
 - the ratios of the largest N to the smallest, side by side in one run (the host is shared: absolute
-  times drift, ratios hold): peak memory per job (target <= 1.25) and time per scan or pair (<= 1.3);
+  times drift, ratios hold): peak memory per job (target <= 1.25, held for the jobs above 500 MB) and
+  time per scan or pair (<= 1.3; the other campaign jobs grow with the scans by design);
 - the per-stage figures at the largest N against issue #19's targets at 10 M points;
 - a projection for the dense garden house (59 scans, 58 sequential pairs) on 2 cores and on a cluster.
 
@@ -39,6 +40,7 @@ PER_SCAN_TARGET_S = 20.0  # all per-scan stages of one scan together
 TARGETS_PER_PAIR_S = {"icp": 5.0, "fbr": 10.0}
 TARGETS_PER_SCAN_S = {"global": 3.0, "export": 3.0, "floorplan": 3.0}
 RATIO_MEMORY, RATIO_TIME = 1.25, 1.3
+MEMORY_FLOOR_MB = 500  # a job below this at the largest run is far from the 2 GB budget: its ratio is not held to 1.25
 GARDEN_HOUSE = {"scans": 59, "pairs": 58}
 
 
@@ -79,22 +81,31 @@ def measure(n: int, step_deg: float, root: Path, cores: int) -> dict:
 
 
 def per_stage(run: dict) -> dict:
-    """stage -> jobs, wall, CPU, peak RSS of its largest job, and time per unit (scan or pair)."""
+    """stage -> jobs, wall, CPU, peak RSS of its largest job, and time per unit: per scan for the jobs that
+    run once a scan (their job name ends in a scan id), per pair for FBR and ICP, per run otherwise."""
     out = {}
+    scan_ids = {Path(p).stem for p in run.get("scan_ids", [])} or {f"scan{k:03d}" for k in range(run["scans"])}
     for r in run["jobs"]:
-        s = out.setdefault(r["stage"], {"jobs": 0, "wall_s": 0.0, "cpu_s": 0.0, "peak_mb": 0.0})
+        s = out.setdefault(r["stage"], {"jobs": 0, "wall_s": 0.0, "cpu_s": 0.0, "peak_mb": 0.0, "per_scan": True})
         s["jobs"] += 1
         s["wall_s"] += r["wall_s"] or 0.0
         s["cpu_s"] += r["cpu_s"] or 0.0
         s["peak_mb"] = max(s["peak_mb"], r["rss_mb"] or 0.0)
+        s["per_scan"] &= Path(r["job"]).name in scan_ids
     for stage, s in out.items():
         if stage in PAIR_STAGES:
             s["unit"], s["per_unit_s"] = "pair", s["wall_s"] / max(1, run["pairs"])
-        elif s["jobs"] > 1:
+        elif s["per_scan"] and s["jobs"] == run["scans"]:
             s["unit"], s["per_unit_s"] = "scan", s["wall_s"] / run["scans"]
         else:
-            s["unit"], s["per_unit_s"] = "scan (campaign job)", s["wall_s"] / run["scans"]
+            s["unit"], s["per_unit_s"] = "run", s["wall_s"]
     return out
+
+
+def linear(first: float, last: float, n_first: int, n_last: int, n: int) -> float:
+    """The straight line through two runs' figures, at ``n``: fixed start-up plus a share per scan."""
+    slope = (last - first) / (n_last - n_first)
+    return max(first + slope * (n - n_first), 0.0)
 
 
 def report(runs: list[dict]) -> list[str]:
@@ -124,13 +135,13 @@ def report(runs: list[dict]) -> list[str]:
             continue
         mem, t = b["peak_mb"] / a["peak_mb"], b["per_unit_s"] / a["per_unit_s"]
         flags = []
-        if mem > RATIO_MEMORY:
+        if mem > RATIO_MEMORY and b["peak_mb"] > MEMORY_FLOOR_MB:
             flags.append(f"{name} memory x{mem:.2f} > {RATIO_MEMORY}")
-        if t > RATIO_TIME and b["per_unit_s"] > 0.5:  # sub-second figures are start-up noise
+        if b["unit"] != "run" and t > RATIO_TIME and b["per_unit_s"] > 0.5:  # sub-second: start-up noise
             flags.append(f"{name} time per {b['unit']} x{t:.2f} > {RATIO_TIME}")
         missed += flags
-        print(f"| {name} | {mem:.2f}{' MISSED' if mem > RATIO_MEMORY else ''} | {t:.2f}"
-              f"{' MISSED' if any('time' in f for f in flags) else ''} |")
+        time_cell = "(grows with the scans)" if b["unit"] == "run" else f"{t:.2f}" + (" MISSED" if any("time" in f for f in flags) else "")
+        print(f"| {name} | {mem:.2f}{' MISSED' if any('memory' in f for f in flags) else ''} | {time_cell} |")
     s = stages[last["scans"]]
     per_scan_jobs = [n for n in names if s[n]["unit"] == "scan"]
     per_scan_total = sum(s[n]["per_unit_s"] for n in per_scan_jobs)
@@ -138,24 +149,26 @@ def report(runs: list[dict]) -> list[str]:
     print("| figure | measured | target | |\n|---|---:|---:|---|")
     rows = [(f"per-scan stages together ({', '.join(per_scan_jobs)}) per scan", per_scan_total, PER_SCAN_TARGET_S)]
     rows += [(f"{n} per pair", s[n]["per_unit_s"], t) for n, t in TARGETS_PER_PAIR_S.items() if n in s]
-    rows += [(f"{n} per scan", s[n]["per_unit_s"], t) for n, t in TARGETS_PER_SCAN_S.items() if n in s]
+    rows += [(f"{n} per scan", s[n]["wall_s"] / last["scans"], t) for n, t in TARGETS_PER_SCAN_S.items() if n in s]
     for what, got, target in rows:
         print(f"| {what} | {got:.1f} s | {target:.0f} s | {'met' if got <= target else f'missed by {got - target:.1f} s'} |")
-    # The dense garden house from the per-unit figures: per-scan jobs spread over the cores, the campaign
-    # jobs one after the other (their work is sequential over the pairs or the scans).
-    cores = 2
-    scan_jobs = per_scan_total * GARDEN_HOUSE["scans"]
-    pair_jobs = sum(s[n]["per_unit_s"] for n in PAIR_STAGES if n in s) * GARDEN_HOUSE["pairs"]
-    campaign_jobs = sum(s[n]["per_unit_s"] for n in names if s[n]["unit"] == "scan (campaign job)") * GARDEN_HOUSE["scans"]
-    two_cores = scan_jobs / cores + pair_jobs + campaign_jobs
-    cluster = per_scan_total + pair_jobs + campaign_jobs  # every scan's jobs on its own node at once
-    print(f"\nDense garden house ({GARDEN_HOUSE['scans']} scans, {GARDEN_HOUSE['pairs']} sequential pairs), projected:")
-    print(f"- 2 cores: per-scan {per_scan_total:.1f} s x {GARDEN_HOUSE['scans']} / {cores} = {scan_jobs / cores / 60:.1f} min"
-          f" + pairs (FBR + ICP) {pair_jobs / GARDEN_HOUSE['pairs']:.1f} s x {GARDEN_HOUSE['pairs']} = {pair_jobs / 60:.1f} min"
-          f" + campaign jobs {campaign_jobs / GARDEN_HOUSE['scans']:.1f} s x {GARDEN_HOUSE['scans']} = {campaign_jobs / 60:.1f} min"
-          f" = **{two_cores / 60:.0f} min** (target 60 min)")  # fmt: skip
-    print(f"- a cluster (profiles/slurm), every scan's jobs on a node of their own: {per_scan_total:.0f} s + "
-          f"{(pair_jobs + campaign_jobs) / 60:.1f} min of campaign jobs = {cluster / 60:.0f} min")
+    # The dense garden house: per-scan jobs spread over the cores; FBR and ICP per pair; every other job
+    # (once a run or once a day) on the straight line through the smallest and the largest run.
+    cores, n, pairs = 2, GARDEN_HOUSE["scans"], GARDEN_HOUSE["pairs"]
+    scan_jobs = per_scan_total * n
+    pair_jobs = sum(s[k]["per_unit_s"] for k in PAIR_STAGES if k in s) * pairs
+    f = stages[first["scans"]]
+    other = sum(linear(f[k]["wall_s"] if k in f else 0.0, s[k]["wall_s"], first["scans"], last["scans"], n)
+                for k in names if s[k]["unit"] == "run")  # fmt: skip
+    two_cores = scan_jobs / cores + pair_jobs + other
+    cluster = per_scan_total + pair_jobs + other  # every scan's jobs on a node of their own, at once
+    print(f"\nDense garden house ({n} scans, {pairs} sequential pairs), projected:")
+    print(f"- 2 cores: per-scan jobs {per_scan_total:.1f} s x {n} / {cores} = {scan_jobs / cores / 60:.1f} min"
+          f" + FBR and ICP {pair_jobs / pairs:.1f} s x {pairs} pairs = {pair_jobs / 60:.1f} min"
+          f" + the other jobs, on the line through {first['scans']} and {last['scans']} scans, at {n}: "
+          f"{other / 60:.1f} min = **{two_cores / 60:.0f} min** (target 60 min)")  # fmt: skip
+    print(f"- a cluster (profiles/slurm), each scan's jobs on a node of their own: {per_scan_total:.0f} s + "
+          f"{(pair_jobs + other) / 60:.1f} min of campaign jobs = {cluster / 60:.0f} min")
     return missed
 
 
