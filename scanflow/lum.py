@@ -307,9 +307,12 @@ def optimise_scans(points: dict, poses: dict, edges: list, reference, params=Non
             entry["status"] = "ok"
             total_sq, total_n = total_sq + float(dist @ dist), total_n + len(dist)
         report_edges.append(entry)
+    covariance, sigma = pose_covariances(ids, current, edges, pairs, p, reference, edge_measurement, total_sq, total_n)
     report = {
         "edges": report_edges,
         "global_rms_m": math.sqrt(total_sq / total_n) if total_n else None,
+        "covariance": covariance,
+        "covariance_sigma_m": sigma,
         "point_pairs": total_n,
         "iterations": iterations,
         "converged": converged,
@@ -320,6 +323,34 @@ def optimise_scans(points: dict, poses: dict, edges: list, reference, params=Non
         "params": dataclasses.asdict(p),
     }
     return current, report
+
+
+def pose_covariances(ids, poses, edges, pairs, p, reference, edge_measurement, total_sq, total_n):
+    """Each scan's 6x6 pose covariance at the final poses, as CONTRACT.md writes it (a perturbation on
+    the right of T_site_scan, rotation in rad first, then translation in m: GTSAM's Pose3 order), and the
+    residual sigma it was scaled with.
+
+    The graph's information is E's quadratic model in m^2 (module docstring); with independent point
+    pairs whose distance has the same variance sigma^2 along each axis, E / sigma^2 is a chi-square and
+    sigma^2 (J^T H J)^-1 the covariance (the Laplace approximation GTSAM's Marginals gives on the same
+    graph); sigma^2 = sum of squared pair distances / (3 x pairs). Pairs of voxel-reduced clouds are not
+    independent, so this is the optimiser's own uncertainty, not a survey's error bar. The reference scan
+    is the datum: a zero matrix. Scans the final edges do not reach get none."""
+    if not total_n:
+        return {}, None
+    sigma2 = total_sq / (3 * total_n)
+    active = [(k, e) for k, e in enumerate(edges) if len(pairs[k][0]) >= p.min_point_pairs]
+    reached = connected([e for _, e in active], reference)
+    graph = posegraph.PoseGraph(
+        ids, np.array([poses[s] for s in ids]),
+        np.array([[ids.index(a), ids.index(b)] for _, (a, b) in active], dtype=np.int64),
+        np.array([edge_measurement(k, e) for k, e in active]),
+        np.array([pair_information(pairs[k][1]) for k, _ in active]),
+        fixed=[s for s in ids if s not in reached or s == reference],
+    )  # fmt: skip
+    out = {s: posegraph.rotation_first(c).tolist() for s, c in posegraph.marginal_covariances(graph, scale=sigma2).items()}
+    out[reference] = np.zeros((6, 6)).tolist()
+    return {s: out[s] for s in ids if s in out}, math.sqrt(sigma2)
 
 
 def _rms(dist: np.ndarray) -> float | None:

@@ -229,3 +229,40 @@ def optimise(
         log.debug("iteration %d: F = %.9g, mu %s", it, cost, mu)
     result = Result(method, it, initial, cost, converged, message, time.perf_counter() - start)
     return poses, result
+
+
+def marginal_covariances(graph: PoseGraph, fixed: list | None = None, scale: float = 1.0) -> dict:
+    """Each free vertex's 6x6 covariance at the graph's poses, ``scale`` (H)^-1 block of the Gauss-Newton
+    normal matrix H = J^T Omega J (the Laplace approximation GTSAM's ``Marginals`` computes), in this
+    module's order and perturbation: [rho; phi] on the right of T_i, translation first. ``scale`` turns
+    information in other units into a covariance (the global registration's m^2 information: the
+    residuals' variance). The fixed vertices (default ``graph.fixed``, else the first) are the datum and
+    get none; a vertex no edge constrains makes H singular and gets none either (logged)."""
+    index = graph.index()
+    fixed = list(graph.fixed or graph.ids[:1]) if fixed is None else list(fixed)
+    info = 0.5 * (graph.information + np.swapaxes(graph.information, 1, 2))
+    system = _System(graph, {index[f] for f in fixed})
+    if system.n == 0:
+        return {}
+    e, Ji, Jj = linearise(graph.poses, graph.edges, graph.measurements)
+    H, _ = system.assemble(info, e, Ji, Jj)
+    H = H.toarray()
+    try:
+        cov = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        log.warning("the normal matrix is singular: no covariances (a vertex or a direction is unconstrained)")
+        return {}
+    if not np.all(np.isfinite(cov)) or np.linalg.cond(H) > 1e14:
+        log.warning("the normal matrix is singular to working precision: no covariances")
+        return {}
+    out = {}
+    for k, v in enumerate(system.free):
+        block = cov[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] * scale
+        out[graph.ids[v]] = 0.5 * (block + block.T)
+    return out
+
+
+def rotation_first(cov: np.ndarray) -> np.ndarray:
+    """A [translation, rotation] 6x6 reordered to GTSAM's Pose3 order [rotation, translation]."""
+    order = [3, 4, 5, 0, 1, 2]
+    return np.asarray(cov)[np.ix_(order, order)]

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import matplotlib
 import matplotlib.style
+import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
@@ -104,6 +105,7 @@ def gather_inputs(results: str | Path, config: dict) -> dict:
 
     scan_ids = [scan["id"] for day in config.get("days", []) for scan in day["scans"]]
     registration = {name: optional(f"registration/{name}.json") for name in ("icp", "graph", "global", "fbr")}
+    registration["covariance"] = optional("poses/global_covariance.json")
     extrinsics_dir = results / "camera" / "extrinsics"
     camera = {
         "intrinsics": optional("camera/intrinsics.json"),
@@ -353,6 +355,32 @@ def plot_registration(rows: list[dict], initial: str | None = None) -> Figure:
     return fig
 
 
+def pose_sigmas(covariance: dict) -> dict:
+    """scan -> (position sigma in m, rotation sigma in deg): the square roots of the traces of the
+    translation and rotation blocks of each 6x6 (rotation first, CONTRACT.md)."""
+    out = {}
+    for scan, c in covariance.items():
+        c = np.asarray(c, dtype=float)
+        out[scan] = (float(np.sqrt(max(np.trace(c[3:, 3:]), 0.0))), float(np.degrees(np.sqrt(max(np.trace(c[:3, :3]), 0.0)))))
+    return out
+
+
+@_styled
+def plot_pose_sigmas(sigmas: dict) -> Figure:
+    """Position and rotation sigma per scan, as bars in campaign order."""
+    n = len(sigmas)
+    fig, (ax_p, ax_r) = _figure(10.0, 1.2 + 0.22 * n, ncols=2, sharey=True)
+    y = list(range(n))
+    ax_p.barh(y, [1000 * p for p, _ in sigmas.values()], color=COLOURS["initial"], height=0.7)
+    ax_r.barh(y, [r for _, r in sigmas.values()], color=COLOURS["initial"], height=0.7)
+    ax_p.set_yticks(y, list(sigmas), fontsize=7)
+    ax_p.set_ylim(n - 0.5, -0.5)
+    ax_p.set_xlabel("position sigma (mm)")
+    ax_r.set_xlabel("rotation sigma (deg)")
+    ax_p.set_title("Pose uncertainty per scan (1 sigma)")
+    return fig
+
+
 def registration_section(metrics: dict, registration: dict, fbr_overrides: list | None) -> str:
     reg = metrics.get("registration")
     if not reg and not registration.get("icp"):
@@ -457,6 +485,25 @@ def registration_section(metrics: dict, registration: dict, fbr_overrides: list 
         )
         parts.append(f"<h3>Other graph edges ({len(extra)}: loop and config pairs, by the ICP poses)</h3>")
         parts.append(_collapsible(body, len(extra), "graph edges"))
+    covariance = registration.get("covariance") or {}
+    if covariance:
+        sigmas = pose_sigmas(covariance)
+        sigma_m = (registration.get("global") or {}).get("covariance_sigma_m")
+        parts.append("<h3>Pose uncertainty (global registration, 1 sigma, relative to the reference scan)</h3>")
+        parts.append(
+            "<p>From the optimiser's normal equations at its solution, scaled by the point pairs' residual"
+            + (f" ({cm(sigma_m)} cm per axis)" if sigma_m is not None else "")
+            + " (poses/global_covariance.json): the uncertainty of the optimiser's own model, which treats "
+            "the pairs as independent, not a survey's error bar. It grows with the distance from the "
+            "reference scan along the graph.</p>"
+        )
+        parts.append(image(plot_pose_sigmas(sigmas), "Pose uncertainty per scan"))
+        body = table(
+            ["scan", "position sigma (mm)", "rotation sigma (deg)"],
+            [[s, fmt(1000 * p_, 2), fmt(r_, 4)] for s, (p_, r_) in sigmas.items()],
+            "numbers",
+        )
+        parts.append(_collapsible(body, len(sigmas), "scans"))
     left_out = (registration.get("global") or {}).get("left_out") or []
     if left_out:
         parts.append(f"<p>Left out of the global optimisation: {esc(', '.join(map(str, left_out)))}</p>")

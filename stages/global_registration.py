@@ -19,6 +19,8 @@ naming them) and registration/global.json:
 import argparse
 import logging
 
+import numpy as np
+
 from scanflow import lum, se3
 from scanflow.errors import ScanflowError
 from scanflow.files import read_json, write_json
@@ -29,7 +31,7 @@ log = logging.getLogger("scanflow.global_registration")
 
 
 def global_registration(scans: list[str], scan_ids: list[str], initial: str, graph: str, params,
-                        out_poses: str, out_report: str, threads: int = 1) -> None:
+                        out_poses: str, out_report: str, out_covariance: str, threads: int = 1) -> None:
     """Run the global registration; ``params`` is a JSON file's path or the parameter mapping itself."""
     if len(scans) != len(scan_ids):
         raise ScanflowError(None, "--scan-ids", f"{len(scan_ids)} scan ids for {len(scans)} scan files")
@@ -71,7 +73,13 @@ def global_registration(scans: list[str], scan_ids: list[str], initial: str, gra
     rms = report["global_rms_m"]
     log.info("global registration: %d scans, %d edges, %d outer iterations, global RMS %s, %.1f s",
              len(solved), len(edges), report["iterations"], "n/a" if rms is None else f"{rms:.4g} m", report["seconds"])
+    covariance = report.pop("covariance")
+    if covariance:
+        worst = max(covariance, key=lambda s: np.trace(np.asarray(covariance[s])[3:, 3:]))
+        log.info("pose covariance (residual sigma %.3g m): largest position sigma %.3g mm at %s", report["covariance_sigma_m"],
+                 1000 * np.sqrt(np.trace(np.asarray(covariance[worst])[3:, 3:])), worst)  # fmt: skip
     write_json(out_poses, {s: se3.to_rows(solved[s]) for s in scan_ids if s in solved})
+    write_json(out_covariance, covariance)
     write_json(out_report, report)
 
 
@@ -124,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", required=True, help="JSON object with the stages.global parameters")
     p.add_argument("--out-poses", required=True, help="results/<site>/poses/global.json")
     p.add_argument("--out-report", required=True, help="results/<site>/registration/global.json")
+    p.add_argument("--out-covariance", required=True, help="results/<site>/poses/global_covariance.json")
     p.add_argument("--threads", type=int, default=1, help="k-d tree query threads (default 1)")
     return p
 
@@ -139,10 +148,11 @@ def _from_snakemake(smk) -> dict:
         params=dict(params) if not isinstance(params, str) else params,
         out_poses=str(smk.output.poses),
         out_report=str(smk.output.report),
+        out_covariance=str(smk.output.covariance),
         threads=int(smk.threads),
     )
 
 
 if __name__ == "__main__":
     main("global_registration", global_registration, build_parser, None, _from_snakemake,
-         ("out_poses", "out_report"), globals().get("snakemake"))
+         ("out_poses", "out_report", "out_covariance"), globals().get("snakemake"))

@@ -181,6 +181,7 @@ def summary_inputs(wildcards):
         files["icp"] = f"{RESULTS}/registration/icp.json"
         files["graph"] = f"{RESULTS}/registration/graph.json"
         files["global_report"] = f"{RESULTS}/registration/global.json"
+        files["global_covariance"] = f"{RESULTS}/poses/global_covariance.json"
     if HAS_FBR:
         files["fbr"] = f"{RESULTS}/registration/fbr.json"
     if HAS_TRACKING:

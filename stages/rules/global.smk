@@ -8,6 +8,7 @@ if REGISTER:
         output:
             poses=pose_file("global"),
             report=f"{RESULTS}/registration/global.json",
+            covariance=f"{RESULTS}/poses/global_covariance.json",
         log:
             f"{LOGS}/global.log",
         benchmark:

@@ -298,7 +298,7 @@ def _stage(tmp_path, ids, initial, points, edges, params):
     cmd = [sys.executable, str(REPO / "stages" / "global_registration.py"), "--scans", *map(str, paths),
            "--scan-ids", *ids, "--initial", str(tmp_path / "icp.json"), "--graph", str(tmp_path / "graph.json"),
            "--params", str(tmp_path / "P.json"), "--out-poses", str(tmp_path / "global.json"),
-           "--out-report", str(tmp_path / "report.json")]
+           "--out-report", str(tmp_path / "report.json"), "--out-covariance", str(tmp_path / "covariance.json")]
     return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
 
 
@@ -315,9 +315,59 @@ def test_stage_command_line(tmp_path):
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["reference"] == ids[0] and report["left_out"] == [ids[3]]
     assert [e["kind"] for e in report["edges"]] == ["sequential", "sequential"]
+    covariance = json.loads((tmp_path / "covariance.json").read_text())
+    assert sorted(covariance) == ids[:3] and np.array_equal(covariance[ids[0]], np.zeros((6, 6)))
+    assert all(np.all(np.linalg.eigvalsh(np.asarray(covariance[s])) > 0) for s in ids[1:3])
 
     del initial[ids[2]]  # an edge to a scan without an initial pose is refused, and no output survives
     run = _stage(tmp_path, ids, initial, points, [(ids[0], ids[1]), (ids[1], ids[2])], params)
     assert run.returncode == 2
     assert f"graph.json: edges[1].pair: scan '{ids[2]}' has no initial pose" in run.stderr
     assert not (tmp_path / "global.json").exists() and not (tmp_path / "report.json").exists()
+    assert not (tmp_path / "covariance.json").exists()
+
+
+def test_marginal_covariances_match_gtsam():
+    """posegraph.marginal_covariances against GTSAM's Marginals on the same graph (its Pose3 order,
+    rotation first, a perturbation on the right): the same Laplace approximation."""
+    gtsam = pytest.importorskip("gtsam", reason="GTSAM (PyPI gtsam) is the reference of this test")
+    rng = np.random.default_rng(7)
+    truth, graph = noisy_loop(rng, n=12)
+    A = rng.normal(size=(len(graph.edges), 6, 6))
+    graph.information = graph.information + 30 * A @ np.swapaxes(A, 1, 2)  # correlated, not diagonal
+    graph.poses, _ = posegraph.optimise(graph)
+    ours = posegraph.marginal_covariances(graph)
+    factors, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    for k, T in enumerate(graph.poses):
+        values.insert(k, gtsam.Pose3(T))
+    for (i, j), Z, info in zip(graph.edges, graph.measurements, graph.information):
+        noise = gtsam.noiseModel.Gaussian.Information(posegraph.rotation_first(info))
+        factors.add(gtsam.BetweenFactorPose3(int(i), int(j), gtsam.Pose3(Z), noise))
+    factors.add(gtsam.PriorFactorPose3(0, values.atPose3(0), gtsam.noiseModel.Isotropic.Sigma(6, 1e-9)))
+    marginals = gtsam.Marginals(factors, values)
+    assert sorted(ours) == list(range(1, 12))
+    for k in range(1, 12):
+        theirs = marginals.marginalCovariance(k)
+        # Measured: 3.4e-4 of the largest entry (the two linearise the rotation error alike to first order)
+        assert np.abs(posegraph.rotation_first(ours[k]) - theirs).max() < 2e-3 * np.abs(theirs).max()
+
+
+def test_scan_covariances_predict_the_errors_of_a_synthetic_campaign():
+    """The scans' covariances from the global registration, scaled by the pairs' residual, against the
+    true errors: positive definite, the reference zero, and sigmas of the order of the errors."""
+    rng = np.random.default_rng(11)
+    ids, truth, initial, points = synthetic_campaign(rng, 8)
+    edges = list(zip(ids, ids[1:])) + [(ids[-1], ids[0])]
+    poses, report = lum.optimise_scans(points, initial, edges, ids[0], {"voxel_m": 0.1, "max_pair_distance_m": 0.3})
+    cov = {s: np.asarray(c) for s, c in report["covariance"].items()}
+    assert sorted(cov) == sorted(ids) and not cov[ids[0]].any()
+    ratios = []
+    for s in ids[1:]:
+        assert np.all(np.linalg.eigvalsh(cov[s]) > 0)
+        E = se3.inverse(truth[ids[0]] @ se3.inverse(poses[ids[0]]) @ poses[s]) @ truth[s]
+        err = float(np.linalg.norm(E[:3, 3]))
+        sigma = float(np.sqrt(np.trace(cov[s][3:, 3:])))
+        ratios.append(err / sigma)
+    print(f"position error / sigma per scan: {np.round(ratios, 2)}, residual sigma {report['covariance_sigma_m']:.4f} m")
+    assert 0 < report["covariance_sigma_m"] < 0.05
+    assert 0.25 < float(np.median(ratios)) < 4  # measured 1.24: neither far too sure nor far too shy

@@ -10,6 +10,7 @@ import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
@@ -407,3 +408,16 @@ def test_stage_script(tmp_path):
     bad = subprocess.run(args[:5] + [str(tmp_path / "none.json")] + args[6:], capture_output=True, text=True, cwd=REPO)
     assert bad.returncode == 2 and "none.json: file not found" in bad.stderr and not out.exists()
     assert json.loads((results / "report" / "metrics.json").read_text()) == metrics  # inputs untouched
+
+
+def test_pose_uncertainty_is_shown_per_scan(synthetic):
+    """poses/global_covariance.json (CONTRACT.md: rotation rad first, then translation m) as a figure and
+    a table: position sigma = sqrt(trace of the translation block), rotation sigma likewise, in degrees."""
+    cov = {"s0": np.zeros((6, 6)).tolist(), "s1": np.diag([1e-6, 1e-6, 4e-6, 4e-6, 9e-6, 12e-6]).tolist()}
+    registration = dict(synthetic["registration"], covariance=cov)
+    registration["global"] = dict(registration["global"], covariance_sigma_m=0.0123)
+    page = check_page(build_report(**(synthetic | {"registration": registration})))
+    assert len(page.images) == 8  # the seven of the synthetic page and the uncertainty figure
+    assert page.row("s1")[1:] == ["5.00", f"{np.degrees(np.sqrt(6e-6)):.4f}"]  # sqrt(25e-6) m = 5 mm
+    assert page.row("s0")[1:] == ["0.00", "0.0000"]
+    assert "1.23 cm per axis" in build_report(**(synthetic | {"registration": registration}))

@@ -83,7 +83,7 @@ def test_global_registration_holds_one_scan_at_a_time(campaign, recorded, monkey
     params = {"voxel_m": 0.1, "max_pair_distance_m": 0.3, "min_point_pairs": 100}
     stage.global_registration([str(folder / f"{s}.ply") for s in ids], ids, str(folder / "initial.json"),
                               str(tmp_path / "graph.json"), params, str(tmp_path / "global.json"),
-                              str(tmp_path / "report.json"))  # fmt: skip
+                              str(tmp_path / "report.json"), str(tmp_path / "covariance.json"))  # fmt: skip
     assert len(made) == 1 and made[0].peak_live == 1 and made[0].loads == SCANS
     poses = {s: np.asarray(T, float) for s, T in json.loads((tmp_path / "global.json").read_text()).items()}
     assert _errors(poses, truth, ids) < 0.01
