@@ -373,6 +373,9 @@ def plot_pose_sigmas(sigmas: dict) -> Figure:
     y = list(range(n))
     ax_p.barh(y, [1000 * p for p, _ in sigmas.values()], color=COLOURS["initial"], height=0.7)
     ax_r.barh(y, [r for _, r in sigmas.values()], color=COLOURS["initial"], height=0.7)
+    for yi, (p, _) in zip(y, sigmas.values()):
+        if p == 0.0:
+            ax_p.text(0.0, yi, " reference scan (the datum)", va="center", ha="left", fontsize=7, color="grey")
     ax_p.set_yticks(y, list(sigmas), fontsize=7)
     ax_p.set_ylim(n - 0.5, -0.5)
     ax_p.set_xlabel("position sigma (mm)")
