@@ -1,8 +1,8 @@
 """global_registration: all scan poses at once over the registered pairs (Borrmann et al. 2008; scanflow.lum).
 
-Inputs: the canonical scans (results/<site>/import/<scan>.ply) with their ids in campaign order (the first is
-the reference, which keeps its pose), the initial poses (poses/icp.json), the pair graph
-(registration/graph.json: {"edges": [{"pair": [a, b], "kind": ...}, ...]}, registered pairs only) and the
+Inputs: the scans' reduced copies (results/<site>/reduced/<scan>.npz, stages/reduce.py: no full scan is
+read here) with their ids in campaign order (the first is the reference, which keeps its pose), the
+initial poses (poses/icp.json), the pair graph (registration/graph.json: {"edges": [{"pair": [a, b], "kind": ...}, ...]}, registered pairs only) and the
 ``stages.global`` parameters (config/schema/global.schema.yaml; a JSON file on the command line, the
 rule's ``params.params`` mapping or an ``input.params`` file under Snakemake).
 
@@ -24,17 +24,17 @@ import numpy as np
 from scanflow import lum, se3
 from scanflow.errors import ScanflowError
 from scanflow.files import read_json, write_json
-from scanflow.scan_store import ScanStore
+from scanflow.reduced_copies import read_reduced
 from scanflow.stage import main
 
 log = logging.getLogger("scanflow.global_registration")
 
 
-def global_registration(scans: list[str], scan_ids: list[str], initial: str, graph: str, params,
+def global_registration(reduced: list[str], scan_ids: list[str], initial: str, graph: str, params,
                         out_poses: str, out_report: str, out_covariance: str, threads: int = 1) -> None:
     """Run the global registration; ``params`` is a JSON file's path or the parameter mapping itself."""
-    if len(scans) != len(scan_ids):
-        raise ScanflowError(None, "--scan-ids", f"{len(scan_ids)} scan ids for {len(scans)} scan files")
+    if len(reduced) != len(scan_ids):
+        raise ScanflowError(None, "--scan-ids", f"{len(scan_ids)} scan ids for {len(reduced)} reduced files")
     if len(set(scan_ids)) != len(scan_ids):
         raise ScanflowError(None, "--scan-ids", "a scan id is given twice")
     if isinstance(params, str):
@@ -51,17 +51,13 @@ def global_registration(scans: list[str], scan_ids: list[str], initial: str, gra
     if left_out:
         log.warning("not connected to the reference scan %s over the graph, left out of the global poses: %s",
                     reference, ", ".join(left_out))
-    # One full scan at a time: each is reduced as it is read (the optimiser's own reduction, which leaves
-    # a reduced cloud as it is), so memory holds the reduced campaign and one scan.
-    store = ScanStore(dict(zip(scan_ids, scans)), capacity=1)
+    # The reduced copies the per-scan reduce jobs wrote (stages.global.voxel_m, max_range_m): no full
+    # scan is read here; the optimiser's own reduction leaves them as they are.
     points = {}
-    for sid in scan_ids:
+    for path, sid in zip(reduced, scan_ids):
         if sid in component:
-            full = store.xyz(sid)
-            points[sid] = lum.reduce_points(full, p.voxel_m, p.max_range_m)
-            log.info("read %s: %d points, %d reduced", sid, len(full), len(points[sid]))
-            del full
-    store.clear()
+            points[sid] = read_reduced(path, "global", {"global_voxel_m": p.voxel_m, "global_max_range_m": p.max_range_m})
+            log.info("read %s: %d reduced points", sid, len(points[sid]))
     solved, report = lum.optimise_scans(points, {s: poses[s] for s in component}, edges, reference, p,
                                         workers=threads)
     for entry in report["edges"]:
@@ -125,7 +121,7 @@ def _read_graph(path: str, scan_ids: list[str], poses: dict, initial: str):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stages/global_registration.py", description=__doc__.splitlines()[0])
-    p.add_argument("--scans", nargs="+", required=True, help="canonical scans (results/<site>/import/<scan>.ply)")
+    p.add_argument("--reduced", nargs="+", required=True, help="results/<site>/reduced/<scan>.npz (stages/reduce.py)")
     p.add_argument("--scan-ids", nargs="+", required=True, help="their ids, campaign order (first = reference)")
     p.add_argument("--initial", required=True, help="initial poses, e.g. results/<site>/poses/icp.json")
     p.add_argument("--graph", required=True, help="results/<site>/registration/graph.json")
@@ -141,7 +137,7 @@ def _from_snakemake(smk) -> dict:
     inp = smk.input
     params = smk.params.params if hasattr(smk.params, "params") else str(inp.params)
     return dict(
-        scans=list(inp.scans),
+        reduced=list(inp.reduced),
         scan_ids=list(smk.params.scan_ids),
         initial=str(inp.initial),
         graph=str(inp.graph),

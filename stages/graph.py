@@ -10,12 +10,12 @@ import logging
 
 from scanflow import se3
 from scanflow.files import read_json, read_poses, write_json
-from scanflow.pairgraph import close_pairs, ordered, overlap_fraction, reduced
-from scanflow.scanfile import read_scan
+from scanflow.pairgraph import close_pairs, ordered, overlap_fraction
+from scanflow.reduced_copies import read_reduced
 from scanflow.stage import main
 
 
-def graph(scans: list[str], scan_ids: list[str], icp_poses: str, icp_pairs: str, params: dict, explicit: list,
+def graph(reduced: list[str], scan_ids: list[str], icp_poses: str, icp_pairs: str, params: dict, explicit: list,
           out_graph: str) -> None:  # fmt: skip
     log = logging.getLogger("scanflow.graph")
     order = {s: k for k, s in enumerate(scan_ids)}
@@ -43,7 +43,7 @@ def graph(scans: list[str], scan_ids: list[str], icp_poses: str, icp_pairs: str,
         seen.add((a, b))
         for s in (a, b):
             if s not in points:
-                points[s] = reduced(read_scan(scans[order[s]]).xyz, params["voxel_m"])
+                points[s] = read_reduced(reduced[order[s]], "graph", {"graph_voxel_m": params["voxel_m"]})
         share = overlap_fraction(points[a], points[b], se3.inverse(poses[a]) @ poses[b], params["tolerance_m"])
         if share >= params["min_overlap"]:
             edges.append({"pair": [a, b], "kind": kind, "source": "icp poses", "overlap": round(share, 4)})
@@ -60,7 +60,7 @@ def graph(scans: list[str], scan_ids: list[str], icp_poses: str, icp_pairs: str,
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stages/graph.py", description=__doc__.splitlines()[0])
-    p.add_argument("--scans", nargs="+", required=True, help="imported scans in campaign order")
+    p.add_argument("--reduced", nargs="+", required=True, help="results/<site>/reduced/<scan>.npz, campaign order")
     p.add_argument("--scan-ids", nargs="+", required=True)
     p.add_argument("--icp-poses", required=True)
     p.add_argument("--icp-pairs", required=True, help="registration/icp.json")
@@ -77,7 +77,7 @@ def _from_cli(kwargs: dict) -> dict:
 
 
 def _from_snakemake(smk) -> dict:
-    return dict(scans=list(smk.input.scans), scan_ids=list(smk.params.scan_ids), icp_poses=smk.input.poses,
+    return dict(reduced=list(smk.input.reduced), scan_ids=list(smk.params.scan_ids), icp_poses=smk.input.poses,
                 icp_pairs=smk.input.pairs, params=dict(smk.params.graph), explicit=list(smk.params.explicit),
                 out_graph=smk.output.graph)  # fmt: skip
 

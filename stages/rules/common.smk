@@ -218,6 +218,7 @@ POSE_SOURCES = (
     + (["icp", "global"] if REGISTER else [])
 )
 SCAN_FILES = [f"{RESULTS}/import/{s}.ply" for s in SCAN_IDS]
+REDUCED_FILES = [f"{RESULTS}/reduced/{s}.npz" for s in SCAN_IDS]
 
 
 def pose_file(source):

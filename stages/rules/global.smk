@@ -2,7 +2,7 @@ if REGISTER:
 
     rule global_registration:
         input:
-            scans=SCAN_FILES,
+            reduced=REDUCED_FILES,
             initial=pose_file("icp"),
             graph=f"{RESULTS}/registration/graph.json",
         output:

@@ -2,7 +2,7 @@ if REGISTER:
 
     rule graph:
         input:
-            scans=SCAN_FILES,
+            reduced=REDUCED_FILES,
             poses=pose_file("icp"),
             pairs=f"{RESULTS}/registration/icp.json",
         output:

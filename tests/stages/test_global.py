@@ -286,16 +286,23 @@ def test_bunny_median_rotation(bunny):
 # -- the stage ---------------------------------------------------------------------------------------
 
 
-def _stage(tmp_path, ids, initial, points, edges, params):
+def _stage(tmp_path, ids, initial, points, edges, params, voxel_m=None):
+    """The reduce stage on each scan (its command line), then the global stage on the reduced copies."""
     paths = []
+    voxel = params["voxel_m"] if voxel_m is None else voxel_m
     for s in ids:
-        paths.append(tmp_path / f"{s}.ply")
-        write_scan(paths[-1], Scan(xyz=points[s], meta={"scan_id": s}))
+        write_scan(tmp_path / f"{s}.ply", Scan(xyz=points[s], meta={"scan_id": s}))
+        paths.append(tmp_path / f"{s}.npz")
+        if not paths[-1].exists():
+            reduce = subprocess.run([sys.executable, str(REPO / "stages" / "reduce.py"), "--scan", str(tmp_path / f"{s}.ply"),
+                                     "--scan-id", s, "--global-voxel-m", str(voxel), "--graph-voxel-m", "0.1",
+                                     "--out", str(paths[-1])], capture_output=True, text=True, cwd=REPO)  # fmt: skip
+            assert reduce.returncode == 0, reduce.stderr
     (tmp_path / "icp.json").write_text(json.dumps({s: se3.to_rows(T) for s, T in initial.items()}))
     graph = {"edges": [{"pair": list(e), "kind": "sequential"} for e in edges]}
     (tmp_path / "graph.json").write_text(json.dumps(graph))
     (tmp_path / "P.json").write_text(json.dumps(params))
-    cmd = [sys.executable, str(REPO / "stages" / "global_registration.py"), "--scans", *map(str, paths),
+    cmd = [sys.executable, str(REPO / "stages" / "global_registration.py"), "--reduced", *map(str, paths),
            "--scan-ids", *ids, "--initial", str(tmp_path / "icp.json"), "--graph", str(tmp_path / "graph.json"),
            "--params", str(tmp_path / "P.json"), "--out-poses", str(tmp_path / "global.json"),
            "--out-report", str(tmp_path / "report.json"), "--out-covariance", str(tmp_path / "covariance.json")]
@@ -325,6 +332,32 @@ def test_stage_command_line(tmp_path):
     assert f"graph.json: edges[1].pair: scan '{ids[2]}' has no initial pose" in run.stderr
     assert not (tmp_path / "global.json").exists() and not (tmp_path / "report.json").exists()
     assert not (tmp_path / "covariance.json").exists()
+
+
+def test_reduced_copies_made_for_other_settings_are_refused(tmp_path):
+    """A copy reduced at 5 cm handed to a run asking for 10 cm would change the answer without a word."""
+    rng = np.random.default_rng(14)
+    ids, truth, initial, points = synthetic_campaign(rng, 2, per_scan=3000)
+    run = _stage(tmp_path, ids, initial, points, [(ids[0], ids[1])], {"voxel_m": 0.1}, voxel_m=0.05)
+    assert run.returncode == 2
+    assert f"{ids[0]}.npz: meta.params.global_voxel_m: the copy was reduced with 0.05, this run asks for 0.1" in run.stderr
+
+
+def test_the_reduced_copy_is_what_the_optimiser_would_make(tmp_path):
+    """Reduced by its own job or inside the optimiser: the same points (the reduction is idempotent)."""
+    from scanflow.reduced_copies import read_reduced, reduce_scan, write_reduced
+
+    rng = np.random.default_rng(15)
+    _, _, _, points = synthetic_campaign(rng, 1, per_scan=20000)
+    xyz = next(iter(points.values()))
+    copies = reduce_scan(xyz, 0.1, 6.0, 0.1)
+    write_reduced(tmp_path / "s.npz", "s", copies, {"global_voxel_m": 0.1, "global_max_range_m": 6.0, "graph_voxel_m": 0.1}, len(xyz))
+    back = read_reduced(tmp_path / "s.npz", "global", {"global_voxel_m": 0.1})
+    assert np.array_equal(back, lum.reduce_points(xyz, 0.1, 6.0)) and 500 < len(back) < len(xyz)
+    assert np.array_equal(lum.reduce_points(back, 0.1, 6.0), back)
+    with pytest.raises(ScanflowError, match="no such reduced copy"):
+        np.savez(tmp_path / "bad.npz", meta=np.array("{}"))
+        read_reduced(tmp_path / "bad.npz", "graph")
 
 
 def test_marginal_covariances_match_gtsam():

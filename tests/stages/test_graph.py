@@ -25,7 +25,7 @@ def test_a_registered_pair_between_scans_icp_could_not_place_is_kept_out_with_wh
              {"pair": ["s2", "s3"], "kind": "sequential", "status": "registered", "overlap": 0.8}]  # fmt: skip
     (tmp_path / "icp.json").write_text(json.dumps({"pairs": pairs}))
     out = tmp_path / "graph.json"
-    graph_stage.graph([str(tmp_path / f"{s}.ply") for s in ids], ids, str(tmp_path / "icp_poses.json"),
+    graph_stage.graph([str(tmp_path / f"{s}.npz") for s in ids], ids, str(tmp_path / "icp_poses.json"),
                       str(tmp_path / "icp.json"), {"loops": False}, [], str(out))  # fmt: skip
     result = json.loads(out.read_text())
     assert [e["pair"] for e in result["edges"]] == [["s0", "s1"]] and result["scans"] == ["s0", "s1"]

@@ -1,9 +1,10 @@
 """Issue #19's guard: the campaign stages hold a pair of full-resolution scans, not the campaign.
 
-Each stage below runs in this process on a synthetic campaign of canonical scan files, with its
-ScanStore replaced by one that records every store it makes; ``peak_live`` counts the arrays a store
-handed out that were still alive anywhere (weak references), so a stage that kept them in a dict of its
-own would be caught too. Registration quality is checked alongside: the budget must not cost accuracy.
+ICP runs in this process on a synthetic campaign of canonical scan files, with its ScanStore replaced
+by one that records every store it makes; ``peak_live`` counts the arrays a store handed out that were
+still alive anywhere (weak references), so a stage that kept them in a dict of its own would be caught
+too. The global registration must read no full scan at all (its per-scan reduced copies instead).
+Registration quality is checked alongside: the budget must not cost accuracy.
 """
 
 import importlib.util
@@ -73,18 +74,30 @@ def test_icp_holds_two_scans_at_a_time(campaign, recorded, monkeypatch, tmp_path
     assert sorted(poses) == ids and _errors(poses, truth, ids) < 0.02
 
 
-def test_global_registration_holds_one_scan_at_a_time(campaign, recorded, monkeypatch, tmp_path):
+def test_global_registration_reads_no_full_scan(campaign, recorded, monkeypatch, tmp_path):
+    """It reads the per-scan reduced copies (stages/reduce.py), never a full scan."""
+    from scanflow.reduced_copies import reduce_scan, write_reduced
+    from scanflow.scanfile import read_scan
+
     folder, ids, truth = campaign
     made, Recording = recorded
+    monkeypatch.setattr(store_module, "ScanStore", Recording)
+    reads = []
     stage = _stage("global_registration")
-    monkeypatch.setattr(stage, "ScanStore", Recording)
+    monkeypatch.setattr("scanflow.scanfile.read_scan", lambda *a, **k: reads.append(a) or read_scan(*a, **k))
+    params = {"voxel_m": 0.1, "max_pair_distance_m": 0.3, "min_point_pairs": 100}
+    reduced = []
+    for s in ids:
+        xyz = read_scan(folder / f"{s}.ply").xyz
+        reduced.append(str(tmp_path / f"{s}.npz"))
+        write_reduced(reduced[-1], s, reduce_scan(xyz, 0.1, None, 0.1),
+                      {"global_voxel_m": 0.1, "global_max_range_m": None, "graph_voxel_m": 0.1}, len(xyz))  # fmt: skip
     edges = [{"pair": [a, b], "kind": "sequential"} for a, b in zip(ids, ids[1:])] + [{"pair": [ids[-1], ids[0]], "kind": "loop"}]
     (tmp_path / "graph.json").write_text(json.dumps({"edges": edges}))
-    params = {"voxel_m": 0.1, "max_pair_distance_m": 0.3, "min_point_pairs": 100}
-    stage.global_registration([str(folder / f"{s}.ply") for s in ids], ids, str(folder / "initial.json"),
-                              str(tmp_path / "graph.json"), params, str(tmp_path / "global.json"),
-                              str(tmp_path / "report.json"), str(tmp_path / "covariance.json"))  # fmt: skip
-    assert len(made) == 1 and made[0].peak_live == 1 and made[0].loads == SCANS
+    stage.global_registration(reduced, ids, str(folder / "initial.json"), str(tmp_path / "graph.json"), params,
+                              str(tmp_path / "global.json"), str(tmp_path / "report.json"),
+                              str(tmp_path / "covariance.json"))  # fmt: skip
+    assert made == [] and reads == []
     poses = {s: np.asarray(T, float) for s, T in json.loads((tmp_path / "global.json").read_text()).items()}
     assert _errors(poses, truth, ids) < 0.01
 
