@@ -95,6 +95,7 @@ set-resources:
   pairs: {mem_mb: 1000, runtime: 30}
   fbr: {mem_mb: 6000, runtime: 60}
   icp: {mem_mb: 4000, runtime: 120}
+  reduce: {mem_mb: 2000, runtime: 20}
   graph: {mem_mb: 1000, runtime: 20}
   global_registration: {mem_mb: 6000, runtime: 60}
   intrinsics: {mem_mb: 1000, runtime: 30}
