@@ -64,6 +64,7 @@ set-threads:
   pairs: 1
   fbr: 2
   icp: 2
+  reduce: 1
   graph: 1
   global_registration: 2
   intrinsics: 1
