@@ -354,8 +354,9 @@ def test_demo_page(tmp_path):
     assert text == build_report(site=config["site"], metrics=metrics, floorplan_png=floorplan, **inputs)
     assert page.absent == []
     assert base64.b64decode(page.images[0]["src"].split(",", 1)[1]) == floorplan.read_bytes()
-    # floor plan, registration, calibration, colouring, truth errors, top view, run time
-    assert len(page.images) == 7
+    # floor plan, registration, pose uncertainty, calibration, colouring, truth errors, top view, run time
+    assert len(page.images) == 8
+    assert "Pose uncertainty (global registration, 1 sigma" in text
     for scan in (s["id"] for d in config["days"] for s in d["scans"]):
         assert page.row(scan)[0] == scan  # the scans table (and the colouring table)
     residual = {tuple(r["pair"]): r for r in metrics["registration"]["overlap_residual"]}
