@@ -125,10 +125,13 @@ def check_copc_matches_laz(copc_path: Path, laz_path: Path) -> dict:
         assert _sorted_records(everything.array).tobytes() == _sorted_records(laz.points.array).tobytes()
         # by bounds: the middle of the model in x and y, every height
         low, high = laz.header.mins, laz.header.maxs
-        box_low, box_high = low + (high - low) * [0.3, 0.3, 0.0], low + (high - low) * [0.7, 0.7, 1.0]
+        box_low, box_high = low + (high - low) * [0.3, 0.3, -0.1], low + (high - low) * [0.7, 0.7, 1.1]
         part = reader.query(bounds=laspy.copc.Bounds(box_low, box_high))
-        xyz = np.column_stack([laz.x, laz.y, laz.z])
-        inside = np.all((xyz >= box_low) & (xyz <= box_high), axis=1)
+        # laspy keeps a point when its stored integers lie within the box's, rounded: the same test here
+        lo_int = np.round((box_low - laz.header.offsets) / laz.header.scales).astype(np.int64)
+        hi_int = np.round((box_high - laz.header.offsets) / laz.header.scales).astype(np.int64)
+        stored = np.column_stack([laz.X, laz.Y, laz.Z]).astype(np.int64)
+        inside = np.all((stored >= lo_int) & (stored <= hi_int), axis=1)
         assert 0 < len(part) < len(laz.points)
         assert _sorted_records(part.array).tobytes() == _sorted_records(laz.points.array[inside]).tobytes()
         # by level: level 0 is a thinned copy, at most one point per root cell; the levels add up to all
