@@ -54,7 +54,10 @@ simulation:
     start: [0.8, 5.0, 0]
     slippery:
       - {x: [9.0, 12.5], y: [1.0, 2.6], slip: 0.15}
-  tracking: {enabled: true}
+  # No tracking system: at 0.06 deg the marker detector, tuned at the demo's 0.25 deg, finds 411-1294
+  # blobs a scan (the demo: 6) and the tracking calibration's matching of them took 24 GB and was
+  # killed (2026-12-24, issue #19's first dense run); the scaling benchmark measures the main chain.
+  tracking: {enabled: false}
   calibration: {captures_per_day: 3, step_deg: 0.05}
   unregistrable_pairs: []
   # One day, so that any first N scans are a campaign of their own (bench/scale.py runs 2, 4 and 8):
