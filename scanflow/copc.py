@@ -247,14 +247,13 @@ class CopcWriter:
         return {"nodes": len(nodes), "levels": [levels[0], levels[-1]], "points": int(sum(n for _, n in nodes)),
                 "bucket_level": self.bucket_level, "buckets": len(self.buckets)}  # fmt: skip
 
-    @staticmethod
-    def _hierarchy(nodes, table, first_chunk: int) -> bytes:
+    def _hierarchy(self, nodes, table, first_chunk: int) -> bytes:
         if len(table) != len(nodes):
-            raise ScanflowError("copc", "chunk table", f"{len(table)} chunks for {len(nodes)} nodes")
+            raise ScanflowError(self.path, "chunk table", f"{len(table)} chunks for {len(nodes)} nodes")
         offset, entries = first_chunk, []
         for (key, count), (chunk_points, chunk_bytes) in zip(nodes, table):
             if int(chunk_points) != count:
-                raise ScanflowError("copc", "chunk table", f"node {key}: {chunk_points} points in its chunk, {count} given")
+                raise ScanflowError(self.path, "chunk table", f"node {key}: {chunk_points} points in its chunk, {count} given")
             entries.append(struct.pack("<iiiiQii", *key, offset, int(chunk_bytes), count))
             offset += int(chunk_bytes)
         return b"".join(entries)

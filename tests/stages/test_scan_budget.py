@@ -83,8 +83,8 @@ def test_global_registration_reads_no_full_scan(campaign, recorded, monkeypatch,
     made, Recording = recorded
     monkeypatch.setattr(store_module, "ScanStore", Recording)
     reads = []
-    stage = _stage("global_registration")
     monkeypatch.setattr("scanflow.scanfile.read_scan", lambda *a, **k: reads.append(a) or read_scan(*a, **k))
+    stage = _stage("global_registration")  # loaded after both patches: a name it imports is the recording one
     params = {"voxel_m": 0.1, "max_pair_distance_m": 0.3, "min_point_pairs": 100}
     reduced = []
     for s in ids:
