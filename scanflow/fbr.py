@@ -4,8 +4,8 @@ A panorama is a reflectance image with a per-pixel index back to the scan's poin
 stage's npz, or the scanner's own row/column grid: :func:`grid_panorama`). Per scan: the reflectance
 is stretched to 8 bits (:func:`to_uint8`), SIFT finds keypoints inside the non-empty pixels and each
 keypoint takes the 3D point under it (:func:`keypoint_points`). Per pair: Lowe's ratio test on the
-nearest two descriptors (exact, brute force: deterministic, unlike FLANN's randomised trees), then
-RANSAC over triples of matches. A triple's two triangles must be non-degenerate (every side at least
+nearest two descriptors (exact, brute force by matrix products: deterministic, unlike FLANN's randomised
+trees), then RANSAC over triples of matches. A triple's two triangles must be non-degenerate (every side at least
 ``min_triangle_side_m``, height at least half that) and congruent (a rigid motion keeps side
 lengths: they may differ by at most ``side_tolerance_m``), which rejects most wrong triples before
 any pose is computed. The survivors get Horn's closed-form pose all at once (scanflow.horn), each is
@@ -63,6 +63,7 @@ VERIFY_ROUNDS = 4  # poses tried per pair: a rejected pose's inliers are set asi
 FREE_SPACE_BIN_DEG = 0.5  # direction bins of the free-space test (twice the demo scanner's step)
 FREE_SPACE_SAMPLE = 20000  # points per scan tested against the other scan's free space
 FREE_SPACE_MIN_RANGE_M = 0.3
+MATCH_BLOCK_ELEMENTS = 1 << 25  # query x train distances at once in matching (128 MB of float32)
 CHUNK_ELEMENTS = 1 << 22  # hypotheses x matches scored at once (32 MB of float64 distances)
 
 
@@ -217,17 +218,52 @@ def keypoint_points(index: np.ndarray, xyz: np.ndarray, pixels: np.ndarray):
     return points, point_index
 
 
+def nearest_two(query: np.ndarray, train: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact nearest and second-nearest ``train`` row of every ``query`` row (L2): (index of the nearest,
+    its distance, the second distance), float32 distances as OpenCV's brute-force matcher gives them.
+
+    Squared distances come from one matrix product per block of queries (|t|^2 - 2 q.t, then + |q|^2),
+    which BLAS does about four times faster than OpenCV's BFMatcher at 50 000 x 50 000 SIFT features
+    (bench/fbr_matching.py). SIFT's descriptors are whole numbers 0..255, so every product and sum stays
+    an integer below 2^24 and float32 holds it exactly: the result is the brute-force matcher's, bit
+    for bit, whatever order BLAS adds in. Other descriptors are matched in float64. Ties go to the
+    lower train index, as in OpenCV."""
+    exact32 = all(d.size == 0 or (d.min() >= 0 and d.max() <= 255 and np.array_equal(d, np.rint(d)))
+                  for d in (query, train))  # fmt: skip
+    dtype = np.float32 if exact32 else np.float64
+    q_all, t = np.asarray(query, dtype), np.asarray(train, dtype)
+    t_norm = np.einsum("ij,ij->i", t, t)
+    n = len(q_all)
+    nearest, first, second = np.empty(n, np.int64), np.empty(n, dtype), np.empty(n, dtype)
+    block = max(1, MATCH_BLOCK_ELEMENTS // max(1, len(t)))
+    for s in range(0, n, block):
+        q = q_all[s : s + block]
+        d = q @ t.T
+        d *= -2.0
+        d += t_norm
+        rows = np.arange(len(q))
+        i1 = d.argmin(axis=1)
+        d1 = d[rows, i1]
+        d[rows, i1] = np.inf
+        d2 = d.min(axis=1)
+        q_norm = np.einsum("ij,ij->i", q, q)
+        nearest[s : s + block] = i1
+        first[s : s + block] = np.maximum(d1 + q_norm, 0.0)
+        second[s : s + block] = np.maximum(d2 + q_norm, 0.0)
+    return nearest, np.sqrt(first).astype(np.float32), np.sqrt(second).astype(np.float32)
+
+
 def match_features(fa: Features, fb: Features, ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """Lowe's ratio test, a's features against b's: index arrays (ia, ib) of the kept matches.
 
     A b-feature claimed by several a-features keeps only the closest (one point, one partner)."""
     if len(fa) == 0 or len(fb) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(fa.descriptors, fb.descriptors, k=2)
-    rows = np.array([(m[0].queryIdx, m[0].trainIdx, m[0].distance, m[1].distance) for m in knn if len(m) == 2])
+    nearest, d1, d2 = nearest_two(fa.descriptors, fb.descriptors)
+    rows = np.column_stack([np.arange(len(fa), dtype=float), nearest, d1, d2]).astype(float)
+    rows = rows[rows[:, 2] < ratio * rows[:, 3]]
     if rows.size == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    rows = rows[rows[:, 2] < ratio * rows[:, 3]]
     order = np.lexsort((rows[:, 0], rows[:, 2], rows[:, 1]))  # by b index, then distance (then a index)
     rows = rows[order]
     first = np.ones(len(rows), bool)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io
 import json
 import os
 import re
@@ -81,6 +82,27 @@ def write_json(path: str | Path, data) -> None:
     """Write ``data`` as indented, key-sorted JSON (stable bytes for the same content)."""
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(data, indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+NPZ_LEVEL = 1  # deflate level: 10 M-pixel panoramas compress to the same size at 1 as at 6, twice as fast
+
+
+def write_npz(path: str | Path, **arrays) -> None:
+    """Write ``arrays`` as a compressed ``.npz`` (``numpy.load`` reads it) at deflate level 1 with fixed
+    member dates: numpy's ``savez_compressed`` uses level 6 and stamps the time, so equal arrays gave
+    different bytes. Written atomically."""
+    import zipfile
+
+    import numpy as np
+
+    with atomic_path(path) as tmp:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=NPZ_LEVEL) as zf:
+            for name, value in arrays.items():
+                buffer = io.BytesIO()  # one array's bytes at a time (writestr is the call that takes a level)
+                np.lib.format.write_array(buffer, np.asanyarray(value), allow_pickle=False)
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                zf.writestr(info, buffer.getbuffer(), compress_type=zipfile.ZIP_DEFLATED, compresslevel=NPZ_LEVEL)
+                del buffer
 
 
 def read_json(path: str | Path):

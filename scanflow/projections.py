@@ -629,6 +629,12 @@ def projection_from_meta(meta) -> Projection:
     return p.sized(meta["width"], meta["height"], meta["plane_bounds"])
 
 
+# The step a panorama gets when the config gives none: the scan's own, but no finer than 0.1 deg (3600
+# pixels around, 3DTK's default panorama width). A 10 M-point scan at 0.06 deg would give 10 M-pixel
+# panoramas: 3x the pixels to write, 50 k SIFT features whose matching grows with the square, for a
+# coarse pose that ICP refines anyway (issue #19; docs/scale.md). resolution_deg in the config overrides.
+FINEST_DEFAULT_STEP_DEG = 0.1
+
 # -- scans -> panoramas --------------------------------------------------------------------------
 
 
@@ -645,7 +651,9 @@ def angular_step(xyz, row=None, column=None, angles=None) -> tuple[float, str]:
         row = np.asarray(row, np.int64)
         column = np.asarray(column, np.int64)
         for major, minor, angle in ((row, column, az), (column, row, el)):
-            order = np.lexsort((minor, major))
+            # One stable sort of a combined key, not a lexsort: a scanner's points come in grid order,
+            # which the stable sort finds already ordered (10 M points: 0.04 s instead of 0.5 s).
+            order = np.argsort(major * (int(minor.max()) + 1) + minor, kind="stable")
             a, mj, mn = angle[order], major[order], minor[order]
             nb = (mj[1:] == mj[:-1]) & (mn[1:] == mn[:-1] + 1)
             d = np.abs(wrap(a[1:] - a[:-1]))[nb]
@@ -669,9 +677,10 @@ def angular_step(xyz, row=None, column=None, angles=None) -> tuple[float, str]:
     return 2.0 * math.asin(min(chord / 2, 1.0)), "nearest neighbours"
 
 
-def scan_domain(angles, row=None, column=None, elevation_range=None, step=None) -> dict:
+def scan_domain(angles, row=None, column=None, elevation_range=None, step=None, finest_step=None) -> dict:
     """What sizes a scan's panoramas: the elevation range (the data's min/max unless given), the
-    angular step (the scan's own unless given), and for zaxis the height range and r_ref."""
+    angular step (the scan's own unless given, and then no finer than ``finest_step`` radians when
+    that is set), and for zaxis the height range and r_ref."""
     az, el, rng = angles
     valid = rng > 0
     if not valid.any():
@@ -686,6 +695,9 @@ def scan_domain(angles, row=None, column=None, elevation_range=None, step=None) 
         raise ValueError(f"elevation range [{math.degrees(lo)}, {math.degrees(hi)}] deg is empty")
     if step is None:
         step, step_source = angular_step(None, row, column, angles)
+        if finest_step is not None and step < finest_step:
+            step_source = f"{step_source}: {math.degrees(step):.4f} deg, coarsened to {math.degrees(finest_step):g}"
+            step = float(finest_step)
     else:
         step, step_source = float(step), "config"
     inside = valid & (el >= lo) & (el <= hi)

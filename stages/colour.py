@@ -43,7 +43,7 @@ from scanflow import se3
 from scanflow import visibility as vis
 from scanflow.camera import Camera, T_scan_camera_at
 from scanflow.errors import DriverError, ScanflowError
-from scanflow.files import atomic_path, read_json, write_json
+from scanflow.files import read_json, write_json, write_npz
 from scanflow.scanfile import read_scan, write_scan
 from scanflow.stage import main
 
@@ -442,16 +442,8 @@ def colour_scan(
     }
     s.rgb, s.meta = rgb, meta
     write_scan(out_scan, s)
-    with atomic_path(out_choice) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(
-                f,
-                photo=photo,
-                photo_without_test=photo_without,
-                candidates=np.packbits(candidates, axis=1),
-                visible=np.packbits(visible, axis=1),
-                photos=np.int64(n_photos),
-            )
+    write_npz(out_choice, photo=photo, photo_without_test=photo_without, candidates=np.packbits(candidates, axis=1),
+              visible=np.packbits(visible, axis=1), photos=np.int64(n_photos))  # fmt: skip
     hidden_pairs = int(sum(int(v.hidden.sum()) for v in views))
     summary = {
         "scan": Path(scan).stem,

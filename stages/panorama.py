@@ -22,7 +22,7 @@ import numpy as np
 
 from scanflow import projections as proj
 from scanflow.errors import ScanflowError
-from scanflow.files import atomic_dir, write_json
+from scanflow.files import atomic_dir, write_json, write_npz
 from scanflow.scanfile import read_scan
 from scanflow.stage import main
 
@@ -133,7 +133,8 @@ def make_panoramas(
         el_range = (math.radians(lo), math.radians(hi))
     try:
         domain = proj.scan_domain(
-            angles, s.row, s.column, el_range, math.radians(resolution_deg) if resolution_deg else None
+            angles, s.row, s.column, el_range, math.radians(resolution_deg) if resolution_deg else None,
+            finest_step=None if resolution_deg else math.radians(proj.FINEST_DEFAULT_STEP_DEG),
         )
     except ValueError as e:
         raise ScanflowError(scan, "points", str(e)) from None
@@ -172,10 +173,8 @@ def make_panoramas(
                 else np.zeros_like(pano.reflectance)
             )
             meta = p.meta() | {"scan_id": scan_id, "reflectance": has_refl, "reflectance_scaling": reflectance_scaling}
-            np.savez_compressed(
-                tmp / f"{name}.npz", reflectance=refl, range_m=pano.range_m, index=pano.index,
-                meta=np.array(_json(meta)),
-            )  # fmt: skip
+            write_npz(tmp / f"{name}.npz", reflectance=refl, range_m=pano.range_m, index=pano.index,
+                      meta=np.array(_json(meta)))  # fmt: skip
             files = [f"{name}.npz", f"{name}_range.png"]
             mm = np.round(pano.range_m.astype(np.float64) / RANGE_PNG_SCALE_M)
             clipped = int((mm > 65535).sum())

@@ -32,7 +32,7 @@ properties:
     exclusiveMinimum: 0
     maximum: 10
     default: null
-    description: Angular step (deg per pixel at the projection's centre) when neither width nor height is given. null = the scan's own step (its grid, else the median nearest-neighbour angle).
+    description: Angular step (deg per pixel at the projection's centre) when neither width nor height is given. null = the scan's own step (its grid, else the median nearest-neighbour angle), but no finer than 0.1 deg (3600 pixels around, 3DTK's default width; finer panoramas cost FBR far more than they give it). Set it to keep a finer scan's full resolution.
   tiles:
     type: integer
     minimum: 2

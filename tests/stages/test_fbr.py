@@ -109,6 +109,48 @@ def _error(T_est, T_true):
 # -- RANSAC and its filters ----------------------------------------------------------------------------
 
 
+def _sift_like(rng, n):
+    """Descriptors as OpenCV's SIFT gives them: whole numbers 0..255, about 512 long, many zeros."""
+    d = rng.gamma(0.6, 30.0, (n, 128)) * (rng.random((n, 128)) < 0.7)
+    d *= 512.0 / np.linalg.norm(d, axis=1, keepdims=True)
+    return np.clip(np.rint(d), 0, 255).astype(np.float32)
+
+
+def _opencv_nearest_two(query, train):
+    import cv2
+
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(query, train, k=2)
+    return (np.array([m[0].trainIdx for m in knn]), np.array([m[0].distance for m in knn], np.float32),
+            np.array([m[1].distance for m in knn], np.float32))  # fmt: skip
+
+
+def test_matching_is_opencvs_brute_force_bit_for_bit():
+    rng = np.random.default_rng(3)
+    query, train = _sift_like(rng, 1500), _sift_like(rng, 2600)
+    train[100] = train[7]  # an exact tie: the lower index wins, as in OpenCV
+    query[5] = train[7]
+    small = fbr.MATCH_BLOCK_ELEMENTS
+    try:
+        fbr.MATCH_BLOCK_ELEMENTS = 2600 * 97  # blocks of 97 queries and a short last one
+        ours = fbr.nearest_two(query, train)
+    finally:
+        fbr.MATCH_BLOCK_ELEMENTS = small
+    ref = _opencv_nearest_two(query, train)
+    assert np.array_equal(ours[0], ref[0])
+    assert np.array_equal(ours[1], ref[1]) and np.array_equal(ours[2], ref[2])  # the same float32 values
+    assert ours[0][5] == 7 and ours[1][5] == 0 and ours[2][5] == 0
+
+
+def test_matching_other_descriptors_in_float64():
+    rng = np.random.default_rng(4)
+    query, train = rng.normal(size=(300, 128)).astype(np.float32), rng.normal(size=(400, 128)).astype(np.float32)
+    nearest, d1, d2 = fbr.nearest_two(query, train)
+    full = np.linalg.norm(query[:, None, :].astype(float) - train[None, :, :], axis=2)
+    assert np.array_equal(nearest, full.argmin(axis=1))
+    part = np.sort(full, axis=1)
+    assert np.allclose(d1, part[:, 0], rtol=1e-6) and np.allclose(d2, part[:, 1], rtol=1e-6)
+
+
 def test_ransac_finds_the_transform_among_60_percent_outliers():
     rng = np.random.default_rng(3)
     T = se3.from_axis_angle([0.2, -0.1, 1], 2.0, [3.0, -1.0, 0.4])  # T_a_b

@@ -315,3 +315,30 @@ def _stage_importable():
     spec.loader.exec_module(module)
     sys.modules["stages_panorama"] = module
     yield
+
+
+def test_a_scan_finer_than_a_tenth_of_a_degree_gets_tenth_degree_panoramas(tmp_path):
+    from stages_panorama import make_panoramas
+    from scanflow.files import sha256
+
+    path = tmp_path / "fine.ply"
+    write_scan(path, room_scan(step_deg=0.05, el_lo=-2.0, el_hi=2.0))  # 81 x 7200 points
+    widths = {}
+    for label, resolution in (("default", None), ("again", None), ("full", 0.05)):
+        out, summary = tmp_path / label, tmp_path / f"{label}.json"
+        make_panoramas(str(path), "fine", str(out), str(summary), projections=["equirectangular"],
+                       resolution_deg=resolution)  # fmt: skip
+        data = json.loads(summary.read_text())
+        widths[label] = data["projections"]["equirectangular"]["width"]
+        if resolution is None:
+            assert data["resolution_deg"] == 0.1
+            assert data["resolution_source"] == "grid: 0.0500 deg, coarsened to 0.1"
+        else:
+            assert data["resolution_deg"] == 0.05 and data["resolution_source"] == "config"
+    assert widths == {"default": 3600, "again": 3600, "full": 7200}
+    # the npz is byte-for-byte the same for the same scan (fixed member dates)
+    assert sha256(tmp_path / "default" / "equirectangular.npz") == sha256(tmp_path / "again" / "equirectangular.npz")
+    f = np.load(tmp_path / "default" / "equirectangular.npz")
+    scan = read_scan(path)
+    idx = f["index"][f["index"] >= 0]
+    np.testing.assert_allclose(f["range_m"][f["index"] >= 0], np.linalg.norm(scan.xyz[idx], axis=1), rtol=1e-6)
