@@ -38,6 +38,8 @@ from __future__ import annotations
 
 import numpy as np
 
+NORMALS_CHUNK = 1_000_000  # points whose normals are computed at once (10 M at once: 1 GB of temporaries)
+
 # -- properties of the scan ---------------------------------------------------------------------
 
 
@@ -149,6 +151,8 @@ class ScanSurface:
         PCA fails on a multi-beam lidar, whose nearest neighbours all lie on one beam's line).
         """
         which = np.asarray(which, dtype=np.int64)
+        if which.size > NORMALS_CHUNK:  # each normal is its own point's: chunks bound the temporaries
+            return np.concatenate([self.normals(which[s : s + NORMALS_CHUNK]) for s in range(0, which.size, NORMALS_CHUNK)])
         p_xyz = self.xyz[which]
         u = p_xyz / np.maximum(self.range[which], 1e-12)[:, None]
         if self.index is None:

@@ -240,13 +240,17 @@ class View:
     C: np.ndarray  # camera centre, scanner frame
     R: np.ndarray  # camera axes (columns), scanner frame
     pool: np.ndarray  # indices of points near the view (candidates and possible occluders)
-    v: np.ndarray  # (len(pool), 3) camera-frame vectors from C
     local: np.ndarray  # targets as indices into pool
     targets: np.ndarray  # point indices inside the photo
     uv: np.ndarray  # their pixels
     score: np.ndarray  # cos of the angle between the viewing ray and the optical axis
     margins: np.ndarray | None = None
     hidden: np.ndarray | None = None
+
+    def vectors(self, xyz: np.ndarray) -> np.ndarray:
+        """(len(pool), 3) camera-frame vectors from C: computed when needed, not kept (at 10 M points the
+        six views' vectors were 0.5 GB held through the whole stage)."""
+        return (xyz[self.pool] - self.C) @ self.R
 
 
 def view_window(camera: Camera, R0: np.ndarray, samples: int = 64) -> tuple[float, float, float, float]:
@@ -298,12 +302,13 @@ def _views(xyz, camera, T0, head_angles, slack: float, threads: int) -> list[Vie
         else:
             daz = np.abs((az - (az0 + a) + math.pi) % (2 * math.pi) - math.pi)
             pool = near_el[daz <= half + slack + parallax]
-        v = (xyz[pool] - C) @ R
+        view = View(k, C, R, pool, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0))
+        v = view.vectors(xyz)
         uv, valid = camera.project(v)
-        local = np.flatnonzero(valid)
-        vl = v[local]
-        score = vl[:, 2] / np.linalg.norm(vl, axis=1)
-        return View(k, C, R, pool, v, local, pool[local], uv[local], score)
+        view.local = np.flatnonzero(valid)
+        vl = v[view.local]
+        view.targets, view.uv, view.score = pool[view.local], uv[view.local], vl[:, 2] / np.linalg.norm(vl, axis=1)
+        return view
 
     with ThreadPoolExecutor(max_workers=max(1, threads)) as ex:
         return list(ex.map(one, range(len(head_angles))))
@@ -369,7 +374,8 @@ def colour_scan(
         surf = vis.ScanSurface(xyz, s.row, s.column, spacing_rad=spacing_rad, min_grazing_deg=min_grazing_deg)
     except ValueError as e:
         raise ScanflowError(scan, "points", str(e)) from None
-    alpha = float(t_factor) * surf.spacing
+    spacing = surf.spacing
+    alpha = float(t_factor) * spacing
     slack = 3.0 * math.atan(alpha)
     views = _views(xyz, cam, T0, head_angles, slack, threads)
     tests = int(sum(v.targets.size for v in views))
@@ -384,6 +390,7 @@ def colour_scan(
         normal_at[union] = surf.normals(union)
     for v in views:
         v.margins = vis.along_ray_margins(xyz[v.targets], normal_at[v.targets], v.C, alpha, margin_m, min_grazing_deg)
+    del normal_at, framed_any, union
 
     vis_stats = {"build_seconds": 0.0, "test_seconds": 0.0}
     if use_test and tests:
@@ -424,6 +431,9 @@ def colour_scan(
 
     coloured = photo >= 0
     framed = candidates.any(axis=1)
+    hidden_pairs = int(sum(int(v.hidden.sum()) for v in views))
+    packed = {"candidates": np.packbits(candidates, axis=1), "visible": np.packbits(visible, axis=1)}
+    del views, seen, surf, candidates, visible, best, best_without  # what the writing below does not need
     rgb = np.zeros((n, 3), dtype=np.uint8)
     rgb[coloured] = np.clip(np.rint(colour[coloured]), 0, 255).astype(np.uint8)
     mask = ~coloured
@@ -442,9 +452,7 @@ def colour_scan(
     }
     s.rgb, s.meta = rgb, meta
     write_scan(out_scan, s)
-    write_npz(out_choice, photo=photo, photo_without_test=photo_without, candidates=np.packbits(candidates, axis=1),
-              visible=np.packbits(visible, axis=1), photos=np.int64(n_photos))  # fmt: skip
-    hidden_pairs = int(sum(int(v.hidden.sum()) for v in views))
+    write_npz(out_choice, photo=photo, photo_without_test=photo_without, **packed, photos=np.int64(n_photos))
     summary = {
         "scan": Path(scan).stem,
         "points": n,
@@ -460,7 +468,7 @@ def colour_scan(
         "gains": [[round(float(g), 5) for g in row] for row in gains],
         "coloured_from_photo": np.bincount(photo[coloured].astype(np.int64), minlength=n_photos).tolist(),
         "coloured_without_test": int((photo_without >= 0).sum()),
-        "spacing_rad": surf.spacing,
+        "spacing_rad": spacing,
         "t_factor": float(t_factor),
         "alpha_rad": alpha,
         "margin_m": float(margin_m),
@@ -492,7 +500,7 @@ def _visibility(
     if method == "kdtree":
 
         def one(v: View):
-            v.hidden = vis.hidden_by_points(v.v, v.local, v.margins, alpha)
+            v.hidden = vis.hidden_by_points(v.vectors(xyz), v.local, v.margins, alpha)
 
         with ThreadPoolExecutor(max_workers=max(1, threads)) as ex:
             list(ex.map(one, views))
