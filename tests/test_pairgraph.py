@@ -37,3 +37,15 @@ def test_close_pairs_and_overlap():
     assert overlap_fraction(a, b, se3.make(np.eye(3), [3, 0, 0]), 0.05) > 0.95
     assert overlap_fraction(a, b, se3.make(np.eye(3), [3, 0, 1.0]), 0.05) == 0.0
     assert len(reduced(wall, 1.0)) <= 10 * 3 + 13  # one point per 1 m voxel
+
+
+def test_reduced_keeps_each_voxels_first_point_as_the_row_wise_unique_does():
+    rng = np.random.default_rng(5)
+    xyz = rng.uniform(-3.0, 7.0, (20000, 3))
+    xyz[7::7] = xyz[3:-4:7]  # repeated points: a voxel's first one stays
+    _, first = np.unique(np.floor(xyz / 0.25).astype(np.int64), axis=0, return_index=True)
+    assert np.array_equal(reduced(xyz, 0.25), xyz[np.sort(first)])
+    far = np.vstack([xyz, [[4e18 * 0.25, 0.0, 0.0]]])  # too large a grid for one int64 key: the row-wise path
+    _, first = np.unique(np.floor(far / 0.25).astype(np.int64), axis=0, return_index=True)
+    assert np.array_equal(reduced(far, 0.25), far[np.sort(first)])
+    assert reduced(xyz[:0], 0.25).shape == (0, 3)
