@@ -223,8 +223,8 @@ class CopcWriter:
                 xyz = unmorton(node[starts])
                 for j, (a, b) in enumerate(zip(starts, np.r_[starts[1:], len(records)])):
                     key = (int(level[a]), *(int(v) for v in xyz[j]))
-                    if key[0] < self.bucket_level:
-                        upper.setdefault(key, []).append(records[a:b])
+                    if key[0] < self.bucket_level:  # a copy: a view would keep the whole bucket alive to the end
+                        upper.setdefault(key, []).append(records[a:b].copy())
                     else:
                         chunk(key, records[a:b])
                 del records, level, code, node, order, prio
