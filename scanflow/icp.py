@@ -76,20 +76,28 @@ class IcpResult:
 
 def preprocess(xyz: np.ndarray, params: IcpParams) -> o3d.geometry.PointCloud:
     """Range cut in the scanner frame, then voxel reduction (one point per voxel: the centroid)."""
-    r = np.linalg.norm(xyz, axis=1)
-    keep = r >= params.min_range_m
-    if params.max_range_m is not None:
-        keep &= r <= params.max_range_m
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(xyz[keep], dtype=np.float64)))
+    if params.min_range_m > 0 or params.max_range_m is not None:
+        r = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
+        keep = r >= params.min_range_m
+        if params.max_range_m is not None:
+            keep &= r <= params.max_range_m
+        xyz = xyz[keep]
+    xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+    if not xyz.flags.writeable:  # Open3D's conversion wants a writeable buffer (it copies it anyway)
+        xyz = xyz.copy()
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
     if params.voxel_m:
         cloud = cloud.voxel_down_sample(params.voxel_m)
     return cloud
 
 
-def register_pair(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b_init: np.ndarray, params: IcpParams) -> IcpResult:
-    """ICP of scan b onto scan a from ``T_a_b_init``; both in their own scanner frames."""
+def register_pair(a_xyz, b_xyz, T_a_b_init: np.ndarray, params: IcpParams) -> IcpResult:
+    """ICP of scan b onto scan a from ``T_a_b_init``; both in their own scanner frames. Each scan is its
+    points (N, 3) or a cloud :func:`preprocess` made with the same ``params`` (a campaign reduces each scan
+    once for both of its pairs; the cloud given is left as it is)."""
     started = time.perf_counter()
-    a, b = preprocess(a_xyz, params), preprocess(b_xyz, params)
+    a, b = (o3d.geometry.PointCloud(x) if isinstance(x, o3d.geometry.PointCloud) else preprocess(x, params)
+            for x in (a_xyz, b_xyz))  # fmt: skip
     n = (len(a.points), len(b.points))
     if min(n) < params.min_points:
         return IcpResult("failed", f"too few points after range cut and reduction ({n[0]}, {n[1]} < {params.min_points})",
@@ -159,14 +167,16 @@ def overlap_residuals(a_xyz: np.ndarray, b_xyz: np.ndarray, transforms: dict, ma
     a few seconds."""
     from scipy.spatial import cKDTree
 
-    a = a_xyz[np.einsum("ij,ij->i", a_xyz, a_xyz) < max_range_m**2]
-    b = b_xyz[np.einsum("ij,ij->i", b_xyz, b_xyz) < max_range_m**2]
-    asked = b[:: max(1, -(-len(b) // sample))]
+    a_near = np.einsum("ij,ij->i", a_xyz, a_xyz) < max_range_m**2
+    b_near = np.flatnonzero(np.einsum("ij,ij->i", b_xyz, b_xyz) < max_range_m**2)
+    asked = b_xyz[b_near[:: max(1, -(-len(b_near) // sample))]]  # only the asked rows are gathered
     moved = {name: asked @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3] for name, T in transforms.items()}
-    if len(asked) and len(a):
+    if len(asked) and a_near.any():
         everywhere = np.vstack(list(moved.values()))
         low, high = everywhere.min(axis=0) - max_distance_m, everywhere.max(axis=0) + max_distance_m
-        a = a[np.all((a >= low) & (a <= high), axis=1)]
+        for k in range(3):  # the box and the range in one mask: a's rows are gathered once
+            a_near &= (a_xyz[:, k] >= low[k]) & (a_xyz[:, k] <= high[k])
+    a = a_xyz[a_near]
     tree = cKDTree(a, leafsize=32, balanced_tree=False, compact_nodes=False) if len(a) else None  # 2-3x faster to build
     out = {}
     for name, b_in_a in moved.items():
@@ -176,6 +186,6 @@ def overlap_residuals(a_xyz: np.ndarray, b_xyz: np.ndarray, transforms: dict, ma
             d, _ = tree.query(b_in_a, k=1, distance_upper_bound=max_distance_m, workers=-1)
         kept = d < max_distance_m
         out[name] = {"kept_fraction": float(kept.mean()) if len(kept) else 0.0,
-                     "mean_m": float(d[kept].mean()) if kept.any() else None, "points": int(len(b)),
+                     "mean_m": float(d[kept].mean()) if kept.any() else None, "points": int(len(b_near)),
                      "asked": int(len(asked))}  # fmt: skip
     return out

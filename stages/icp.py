@@ -19,10 +19,13 @@ import numpy as np
 from scanflow import se3
 from scanflow.errors import ScanflowError
 from scanflow.files import read_json, read_poses, write_json, write_poses
-from scanflow.icp import IcpParams, overlap_residuals, register_pair
+from scanflow.icp import IcpParams, overlap_residuals, preprocess, register_pair
 from scanflow.pairgraph import chain_poses, sequential_pairs
 from scanflow.scan_store import ScanStore
 from scanflow.stage import main
+
+
+CLOUD_CACHE = 8  # reduced clouds kept (a few MB each): sequential pairs need two, reconnections a few more
 
 
 def _cm(value) -> str:
@@ -76,6 +79,14 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
     # A pair at a time, not the campaign: sequential pairs share a scan, so two in memory read each once.
     store = ScanStore(dict(zip(scan_ids, scans)), capacity=2)
     xyz = store.xyz
+    clouds: dict = {}  # scan -> its reduced cloud (about 100 000 points): reduced once for both its pairs
+
+    def cloud(s: str):
+        if s not in clouds:
+            if len(clouds) >= CLOUD_CACHE:
+                clouds.pop(next(iter(clouds)))
+            clouds[s] = preprocess(xyz(s), icp_params)
+        return clouds[s]
     records = []
     order = {s: k for k, s in enumerate(scan_ids)}
     placed = {reference: init[reference]}  # ICP poses so far, for absolute starts
@@ -92,11 +103,11 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
             # relative: the previous scan's correction carries over to the next (3DTK's sequential ICP);
             # absolute: each scan starts at its own initial pose (turntable angles do not accumulate errors)
             start = placed[a] if not relative and a in placed else init[a]
-            result = register_pair(xyz(a), xyz(b), se3.inverse(start) @ init[b], icp_params)
+            result = register_pair(cloud(a), cloud(b), se3.inverse(start) @ init[b], icp_params)
             record = item | {"start": source} | result.record()
         else:
             P = fallback_poses[source]
-            result = coarse_to_fine(xyz(a), xyz(b), se3.inverse(P[a]) @ P[b], icp_params, schedule)
+            result = coarse_to_fine(cloud(a), cloud(b), se3.inverse(P[a]) @ P[b], icp_params, schedule)
             record = item | {"start": source} | result.record()
         if record["status"] == "registered" and b not in placed and a in placed:
             placed[b] = placed[a] @ result.T_a_b
@@ -117,7 +128,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
             P = fallback_poses[source]
             near = sorted((s for s in poses if s in P), key=lambda s: np.linalg.norm(P[s][:3, 3] - P[b][:3, 3]))
             for a in near[: params["reconnect_candidates"]]:
-                result = coarse_to_fine(xyz(a), xyz(b), se3.inverse(P[a]) @ P[b], icp_params, schedule)
+                result = coarse_to_fine(cloud(a), cloud(b), se3.inverse(P[a]) @ P[b], icp_params, schedule)
                 record = {"pair": [a, b] if order[a] < order[b] else [b, a], "kind": "reconnect", "start": source}
                 if order[a] > order[b] and result.T_a_b is not None:
                     result.T_a_b = se3.inverse(result.T_a_b)
@@ -136,7 +147,7 @@ def icp(scans: list[str], scan_ids: list[str], initial: str, initial_source: str
         a, b = record["pair"]
         if record["status"] != "failed" or a not in poses or b not in poses:
             continue
-        result = register_pair(xyz(a), xyz(b), se3.inverse(poses[a]) @ poses[b], icp_params)
+        result = register_pair(cloud(a), cloud(b), se3.inverse(poses[a]) @ poses[b], icp_params)
         if result.status == "registered":
             log.info("pair %s-%s again from the chained poses: registered, overlap %.1f%%", a, b, 100 * result.overlap)
             attempts.append(record)

@@ -69,7 +69,7 @@ def test_icp_holds_two_scans_at_a_time(campaign, recorded, monkeypatch, tmp_path
     icp.icp([str(folder / f"{s}.ply") for s in ids], ids, str(folder / "initial.json"), "odometry", params,
             str(tmp_path / "icp.json"), str(tmp_path / "pairs.json"))  # fmt: skip
     assert len(made) == 1 and made[0].peak_live <= 2
-    assert made[0].loads <= 2 * SCANS  # the pairs once, then the residuals once
+    assert made[0].loads <= 2 * SCANS  # the pairs once (each reduced once), then the residuals once
     poses = {s: np.asarray(T, float) for s, T in json.loads((tmp_path / "icp.json").read_text()).items()}
     assert sorted(poses) == ids and _errors(poses, truth, ids) < 0.02
 
