@@ -105,11 +105,14 @@ def raw_files(days: list[dict], camera: dict | None = None) -> list[str]:
     return sorted(set(files))
 
 
-def truth_files(days: list[dict], tracking: bool) -> list[str]:
-    """Every ground-truth file (relative to truth/); only the evaluate stage reads them."""
+def truth_files(days: list[dict], tracking: bool, changes: bool = False) -> list[str]:
+    """Every ground-truth file (relative to truth/); only the evaluate stage reads them. ``changes``: a
+    later epoch (``simulation.changes``) adds the epoch, its changes and each scan's per-point change."""
     files = ["poses.json", "cameras.json", "scenario.json", "calibration.json"]
     files += [f"colour/{s['id']}.npz" for day in days for s in day["scans"]]
     files += [f"paths/{day['id']}.csv" for day in days]
     if tracking:
         files.append("tracking.json")
+    if changes:
+        files += ["epoch.json", "changes.json"] + [f"change/{s['id']}.npz" for day in days for s in day["scans"]]
     return files

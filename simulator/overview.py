@@ -21,6 +21,7 @@ from drivers import imu, read_scan_file, wheels  # noqa: E402
 from drivers.csv_log import read_log  # noqa: E402
 from scanflow.config import load_site  # noqa: E402
 from scanflow.odometry import integrate_wheels  # noqa: E402
+from simulator import changes as epoch  # noqa: E402
 from simulator.scene import build_scene  # noqa: E402
 
 DAY_COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -43,7 +44,10 @@ def overview(site_config: str, results: str, out: str, scan_id: str | None = Non
     sim = config["simulation"]
     results = Path(results)
     raw, truth = results / "raw", results / "truth"
-    scene = build_scene(sim["scene"], seed=sim["seed"])
+    scene = build_scene(sim["scene"], seed=sim.get("scene_seed", sim["seed"]))
+    if "changes" in sim:  # a later epoch: its scaffolds on the plan too
+        scene = epoch.apply_changes(scene, sim["changes"])
+    T_world_site = epoch.site_frame(sim.get("site_frame"))  # the true paths are in the site frame, the plan in the scene's
 
     fig = plt.figure(figsize=(13, 11), constrained_layout=True)
     grid = fig.add_gridspec(3, 2, height_ratios=[3.2, 1.3, 1.6])
@@ -52,6 +56,10 @@ def overview(site_config: str, results: str, out: str, scan_id: str | None = Non
     for k, day in enumerate(sim["days"]):
         colour = DAY_COLOURS[k % len(DAY_COLOURS)]
         path = read_log(truth / "paths" / f"{day['id']}.csv", "scanflow-true-path v1", {"t_s": float, "x_m": float, "y_m": float, "yaw_rad": float})
+        if T_world_site is not None:
+            R, t = T_world_site[:2, :2], T_world_site[:2, 3]
+            path["x_m"], path["y_m"] = R[0, 0] * path["x_m"] + R[0, 1] * path["y_m"] + t[0], R[1, 0] * path["x_m"] + R[1, 1] * path["y_m"] + t[1]
+            path["yaw_rad"] = path["yaw_rad"] + np.arctan2(R[1, 0], R[0, 0])
         start = (path["x_m"][0], path["y_m"][0], path["yaw_rad"][0])
         ax.plot(path["x_m"], path["y_m"], "-", color=colour, lw=2, label=f"{day['id']}: true path")
         for use_imu, style in ((False, ":"), (True, "--")):

@@ -16,7 +16,9 @@ Conventions the other modules rely on:
   ``Scene.owner[prim]`` is the room (index into ``Scene.rooms``) a face looks into, or an object;
 - ``surface`` is a pure function of (point, the triangle's material, owner and normal axis, seed):
   coincident faces of two rooms' walls carry the same material and owner, so they never flicker;
-- reflectance: markers 0.99, everything else <= 0.85; chessboard black 0.05 / white 0.85.
+- reflectance: markers 0.99, everything else <= 0.85; chessboard black 0.05 / white 0.85;
+- a later epoch's scene (simulator/changes.py: ``apply_changes``) carries a hook that corrects every
+  cast's hits on its changed walls in float64 (``Scene._changes``); without changes nothing is corrected.
 
 Every random choice comes from the seed (``numpy.random.default_rng`` for layout, a 32-bit integer
 hash for textures), so the same spec and seed give the same scene and values in every process.
@@ -40,6 +42,7 @@ MATERIALS = (
     "fresco", "plaster", "stone",   # walls; stone also jambs, slab edges and faces that look into no room
     "ceiling", "column", "wood", "metal", "marble",
     "marker", "chessboard", "board",
+    "mortar",                       # bare mortar where plaster was lost (simulator/changes.py)
 )
 # fmt: on
 MAT = {name: i for i, name in enumerate(MATERIALS)}
@@ -605,7 +608,7 @@ class Scene:
 
     materials = list(MATERIALS)
 
-    def __init__(self, vertices, triangles, material, owner, params, seed, facts, obstacles, plan):
+    def __init__(self, vertices, triangles, material, owner, params, seed, facts, obstacles, plan, changes=None):
         self.vertices = np.ascontiguousarray(vertices, np.float64)
         self.triangles = np.ascontiguousarray(triangles, np.int64)
         self.material = np.ascontiguousarray(material, np.int32)
@@ -635,6 +638,10 @@ class Scene:
         self._own_floor = np.array([p.get("floor_z", 0.0) for p in params] + [0.0], np.float32)
         self._own_height = np.array([p.get("height_m", 3.0) for p in params] + [3.0], np.float32)
         self._rc = None
+        # a later epoch's wall changes (simulator/changes.py): every cast's hits pass through it
+        self._changes = changes
+        self.changes = []  # their validated geometry (changes.apply_changes)
+        self.scaffold_owners = np.zeros(0, np.int64)
 
     # -- facts --------------------------------------------------------------------------------------
     @property
@@ -677,7 +684,10 @@ class Scene:
         rays[:, 3:] = d
         ans = self._raycaster().cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=RAY_THREADS)
         del rays
-        return self._refine(ans["t_hit"].numpy(), ans["primitive_ids"].numpy(), o, d)
+        hits = self._refine(ans["t_hit"].numpy(), ans["primitive_ids"].numpy(), o, d)
+        if self._changes is not None:
+            self._changes.correct(o, d, hits.t, hits.prim, hits.normal)
+        return hits
 
     def cast_grid(self, origin, dirs, width: int, rows=None) -> Hits:
         """First hits of an image's rays from one ``origin``, as cast() gives them, casting about a third.
@@ -714,6 +724,8 @@ class Scene:
         c = self.cast(origin[None], dirs[todo])
         todo -= r0 * width
         t[todo], prim[todo], normal[todo] = c.t, c.prim, c.normal
+        if self._changes is not None:  # the pixels solved on a wall's plane (correct() is idempotent: cast ones keep their bits)
+            self._changes.correct(np.broadcast_to(origin, (n, 3)), dirs[r0 * width : r1 * width], t, prim, normal)
         return Hits(t, prim, normal, rays=(np.broadcast_to(origin, (n, 3)), dirs[r0 * width : r1 * width]))
 
     def _refine(self, t_hit, prim_hit, o, d) -> Hits:
@@ -892,7 +904,7 @@ class Scene:
         facts = dict(self._facts)
         facts["objects"] = list(self.objects) + added
         facts["chandeliers"] = chandeliers
-        return Scene(
+        scene = Scene(
             np.vstack([self.vertices, v]),
             np.vstack([self.triangles, f + len(self.vertices)]),
             np.concatenate([self.material, mat]),
@@ -902,7 +914,10 @@ class Scene:
             facts,
             {k: np.array(v_, float).reshape(-1, 6 if k == "rects" else 3) for k, v_ in obst.items()},
             plan,
+            changes=self._changes,  # the objects' triangles come after the changed ones: no wall face among them
         )
+        scene.changes, scene.scaffold_owners = self.changes, self.scaffold_owners
+        return scene
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -2007,4 +2022,5 @@ _MATERIAL_FUNCS = {
     "marker": _mat_marker,
     "chessboard": _mat_chessboard,
     "board": _smooth(0.4, 0.04, [120, 120, 120]),
+    "mortar": _smooth(0.46, 0.05, [178, 170, 152], (0.01, 0.04, 0.15)),  # lime mortar: greyer, finer-grained than the fresco
 }

@@ -5,6 +5,13 @@ seed gives byte-identical files and changing, say, the number of photos does not
 Raw layout (docs/simulation.md): scans/<scan>.e57, photos/<scan>/<scan>_p<k>.jpg,
 logs/<day>/{wheels,imu,scans,head_angles}.csv, tracking/<day>.csv, tracking/markers.csv,
 calibration/<day>/<capture>.e57 and <capture>_p0.jpg.
+
+Frames: the scene, the scan positions and the robot's start are given in the scene's (world) frame, and
+the physics (ray casting, the robot, the tracking system) happens there. The truth that is "in the site
+frame" (poses.json, paths/, calibration.json, tracking.json's T_track_site) is written in this campaign's
+site frame, ``simulation.site_frame`` (T_world_site; the identity by default, and then nothing is
+transformed): T_site_x = inv(T_world_site) @ T_world_x. A later epoch (``simulation.changes``,
+simulator/changes.py) adds truth/epoch.json, truth/changes.json and truth/change/<scan>.npz.
 """
 
 from __future__ import annotations
@@ -62,10 +69,12 @@ def gps_seconds(moment: dt.datetime) -> float:
     return (moment - GPS_EPOCH).total_seconds() + GPS_LEAP_S
 
 
-def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, workers: int = 1) -> dict:
-    """Write the campaign described by the (validated) ``simulation`` block; return a short summary."""
+def simulate_campaign(sim: dict, raw_dir: str | Path, truth_dir: str | Path, workers: int = 1, earlier: str | None = None) -> dict:
+    """Write the campaign described by the (validated) ``simulation`` block; return a short summary.
+    ``earlier``: the site id of the earlier campaign of the same site (the site config's ``earlier``), whose
+    site frame truth/epoch.json relates this one's to (config/sites/<earlier>.yaml; none: the scene's frame)."""
     with single_threaded_blas():  # inherited by the forked workers
-        return _simulate_campaign(sim, raw_dir, truth_dir, workers)
+        return _simulate_campaign(sim, raw_dir, truth_dir, workers, earlier)
 
 
 def single_threaded_blas():
@@ -82,7 +91,8 @@ def single_threaded_blas():
     return threadpool_limits(1, user_api="blas")
 
 
-def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
+def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int, earlier: str | None = None) -> dict:
+    from simulator import changes as epoch
     from simulator.scene import build_scene
 
     started = time.monotonic()
@@ -90,8 +100,15 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
     raw, truth = Path(raw_dir), Path(truth_dir)
     day_ids = [d["id"] for d in sim["days"]]
     rngs = _streams(sim["seed"], ["scene", "tracking", "markers", "intrinsics"] + [f"{d}/{k}" for d in day_ids for k in ("camera", "robot", "encoder", "imu", "tracking", "calibration")])
-    scene = build_scene(sim["scene"], seed=sim["seed"])
-    log.info("scene: %d rooms, thinnest wall %.2f m, built in %.1f s", len(scene.rooms), scene.thinnest_wall_m, time.monotonic() - started)
+    T_world_site = epoch.site_frame(sim.get("site_frame"))
+    T_site_world = None if T_world_site is None else se3.inverse(T_world_site)
+    later = "changes" in sim  # a later epoch: the scene with its changes, and the truth of them
+    T_world_earlier = epoch.earlier_site_frame(earlier) if later else None
+    scene = build_scene(sim["scene"], seed=sim.get("scene_seed", sim["seed"]))  # a later epoch keeps the earlier's scene
+    if later:
+        scene = epoch.apply_changes(scene, sim["changes"])
+    log.info("scene: %d rooms, thinnest wall %.2f m, %d changes, built in %.1f s", len(scene.rooms), scene.thinnest_wall_m,
+             len(scene.changes), time.monotonic() - started)  # fmt: skip
     _check_positions(scene, sim)
 
     spec = ScannerSpec.from_dict(sim["scanner"])
@@ -109,6 +126,7 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
     tracking_on = sim["tracking"]["enabled"]
     T_track_site, T_scan_sensor = tracking.default_T_track_site(), tracking.default_T_scan_sensor()
 
+    # poses and paths are planned in the scene's frame (below, T_site_scan is T_world_scan) and written in the site's
     poses, cameras, calibration_truth = {}, {}, {}
     n_photos_total = 0
     tasks: list[tuple] = []
@@ -126,7 +144,7 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
         encoder = robot.encoder_log(traj, params, sim["robot"]["slippery"], rngs[f"{d}/encoder"])
         imu = robot.imu_log(traj, params, rngs[f"{d}/imu"])
         stop_xyyaw = robot.write_logs(raw / "logs", d, traj, encoder, imu)
-        _write_path(truth / "paths" / f"{d}.csv", traj)
+        _write_path(truth / "paths" / f"{d}.csv", traj, T_site_world)
 
         head_rows = []
         stop_T = {}
@@ -134,7 +152,7 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
             sid = scan["id"]
             x, y, yaw = stop_xyyaw[sid]
             T_site_scan = robot_pose(x, y, yaw) @ T_robot_scan
-            poses[sid] = se3.to_rows(T_site_scan)
+            poses[sid] = se3.to_rows(_in_site(T_site_world, T_site_scan))
             stop_T[sid] = T_site_scan
             t0 = traj.stops[sid][0]
             photos = []
@@ -161,10 +179,14 @@ def _simulate_campaign(sim: dict, raw_dir, truth_dir, workers: int) -> dict:
     if tracking_on:
         markers = {m["id"]: m["centre"] for m in scene.markers}
         tracking.write_markers(raw / "tracking" / "markers.csv", tracking.markers_file(markers, T_track_site, rng=rngs["markers"]))
-        write_json(truth / "tracking.json", {"T_track_site": se3.to_rows(T_track_site), "T_scan_sensor": se3.to_rows(T_scan_sensor)})
+        # T_track_site above maps the scene's frame (the transmitters stand in the scene); the truth maps this site frame
+        T_track_site_truth = T_track_site if T_world_site is None else T_track_site @ T_world_site
+        write_json(truth / "tracking.json", {"T_track_site": se3.to_rows(T_track_site_truth), "T_scan_sensor": se3.to_rows(T_scan_sensor)})
     write_json(truth / "poses.json", poses)
     write_json(truth / "cameras.json", cameras)
-    write_json(truth / "calibration.json", calibration_truth)
+    write_json(truth / "calibration.json", _calibration_in_site(calibration_truth, T_site_world))
+    if later:
+        _write_epoch(truth, scene, earlier, T_world_earlier, T_world_site)
     write_json(
         truth / "scenario.json",
         {
@@ -202,10 +224,63 @@ def _drive_day(scene, day: dict, start, params, rng):
     return robot.drive(legs, stops, params, rng, start_yaw=float(start[2]))
 
 
-def _write_path(path: Path, traj) -> None:
+def _in_site(T_site_world, T: np.ndarray) -> np.ndarray:
+    """A pose in the scene's frame, in the site frame (unchanged, bits and all, with the identity frame)."""
+    return T if T_site_world is None else T_site_world @ T
+
+
+def _write_path(path: Path, traj, T_site_world=None) -> None:
     step = max(1, len(traj.t) // max(1, int(traj.t[-1] * 10)))  # 10 Hz is plenty for plots and checks
-    rows = {"t_s": traj.t[::step], "x_m": traj.x[::step], "y_m": traj.y[::step], "yaw_rad": traj.yaw[::step]}
+    x, y, yaw = traj.x[::step], traj.y[::step], traj.yaw[::step]
+    if T_site_world is not None:  # the site frame's z axis is the scene's (site_frame is a yaw and a shift)
+        R, t = T_site_world[:2, :2], T_site_world[:2, 3]
+        x, y = R[0, 0] * x + R[0, 1] * y + t[0], R[1, 0] * x + R[1, 1] * y + t[1]
+        yaw = yaw + np.arctan2(R[1, 0], R[0, 0])
+    rows = {"t_s": traj.t[::step], "x_m": x, "y_m": y, "yaw_rad": yaw}
     write_log(path, "scanflow-true-path v1", {k: "%.6f" for k in rows}, rows)
+
+
+def _calibration_in_site(calibration: dict, T_site_world) -> dict:
+    """truth/calibration.json's captures (scanner and board poses, corners) in the site frame."""
+    if T_site_world is None:
+        return calibration
+    out = {}
+    for day, captures in calibration.items():
+        if day == "intrinsics":  # board poses in the camera's frame
+            out[day] = captures
+            continue
+        out[day] = {
+            cid: dict(
+                c,
+                T_site_scan=se3.to_rows(T_site_world @ np.array(c["T_site_scan"])),
+                T_site_board=se3.to_rows(T_site_world @ np.array(c["T_site_board"])),
+                corners_site=se3.transform_points(T_site_world, np.array(c["corners_site"])).tolist(),
+            )
+            for cid, c in captures.items()
+        }
+    return out
+
+
+def _write_epoch(truth: Path, scene, earlier, T_world_earlier, T_world_site) -> None:
+    """truth/epoch.json (T_earlier_site) and truth/changes.json (every change in both site frames)."""
+    from simulator import changes as epoch
+
+    T_earlier_site = epoch.relative_frame(T_world_earlier, T_world_site)
+    write_json(truth / "epoch.json", {"earlier": earlier, "T_earlier_site": se3.to_rows(T_earlier_site)})
+    frames = {
+        "earlier": np.eye(4) if T_world_earlier is None else se3.inverse(T_world_earlier),
+        "site": np.eye(4) if T_world_site is None else se3.inverse(T_world_site),
+    }
+    write_json(
+        truth / "changes.json",
+        {
+            "earlier": earlier,
+            "T_earlier_site": se3.to_rows(T_earlier_site),
+            "frames": "each change's geometry in the earlier campaign's site frame (earlier) and in this one's (site)",
+            "kinds": {str(k): v for k, v in epoch.KINDS.items()},
+            "changes": epoch.describe(scene.changes, frames),
+        },
+    )
 
 
 def _write_npz(path: Path, **arrays) -> None:
@@ -377,10 +452,18 @@ def _run_task(job) -> str:
         cam.write_jpeg(folder / name, image, time_iso=time_iso, focal_mm=sim["camera"]["focal_mm"])
         if kind == "scan":
             visible[:, k] = cam.visible_from(scene, camera, T_site_camera, sim_scan.true_site)
+    changed = ""
     if kind == "scan":
         _, true_rgb = scene.surface(sim_scan.true_site, sim_scan.prim)
         _write_npz(truth / "colour" / f"{pid}.npz", rgb=true_rgb, visible=np.packbits(visible, axis=1), photos=len(photos))
-    return f"{pid}: {len(sim_scan.xyz)} points, {len(photos)} photos"
+        if "changes" in sim:
+            from simulator.changes import KINDS, point_truth
+
+            change_m, point_kind = point_truth(scene, sim_scan.true_site, sim_scan.prim)
+            _write_npz(truth / "change" / f"{pid}.npz", change_m=change_m, kind=point_kind)
+            counts = np.bincount(point_kind, minlength=len(KINDS))
+            changed = " (" + ", ".join(f"{KINDS[k]} {counts[k]}" for k in range(1, len(KINDS))) + ")"
+    return f"{pid}: {len(sim_scan.xyz)} points{changed}, {len(photos)} photos"
 
 
 def _unobstructed(scene, points: np.ndarray, viewpoints) -> bool:

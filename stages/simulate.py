@@ -14,9 +14,12 @@ from scanflow.stage import main
 
 
 def simulate(simulation: dict, raw_dir: str, truth_dir: str, expected: list[str] | None = None, workers: int = 1) -> None:
-    """Run the simulation in ``workers`` processes; ``expected`` (the rule's outputs) must all exist afterwards."""
+    """Run the simulation in ``workers`` processes; ``expected`` (the rule's outputs) must all exist afterwards.
+    ``simulation["earlier"]``, when there: the site config's ``earlier`` (a later epoch's earlier campaign)."""
+    simulation = dict(simulation)
+    earlier = simulation.pop("earlier", None)
     try:
-        simulate_campaign(simulation, raw_dir, truth_dir, workers=workers)
+        simulate_campaign(simulation, raw_dir, truth_dir, workers=workers, earlier=earlier)
     except ValueError as e:  # a scenario that cannot be built (position in a wall, no route, ...)
         raise ScanflowError(None, "simulation", str(e)) from None
     missing = [p for p in expected or [] if not Path(p).exists()]
@@ -37,7 +40,8 @@ def _from_cli(kwargs: dict) -> dict:
     config = load_site(kwargs.pop("site_config"))
     if "simulation" not in config:
         raise SystemExit("stages/simulate.py: the site config has no simulation block")
-    return dict(kwargs, simulation=config["simulation"])
+    simulation = dict(config["simulation"], **({"earlier": config["earlier"]} if "earlier" in config else {}))
+    return dict(kwargs, simulation=simulation)
 
 
 def _from_snakemake(smk) -> dict:

@@ -9,8 +9,71 @@ additionalProperties: false
 required: [seed, scene, days]
 properties:
   seed: {type: integer, minimum: 0, description: Seeds every random draw of the simulation.}
+  scene_seed: {type: integer, minimum: 0, description: "Seeds the scene's layout and textures (niches, mosaic motifs, fresco panels) instead of `seed`: a later campaign of a site keeps its earlier campaign's scene (demo-later: demo's seed) while its own draws (noise, robot, camera) come from `seed`."}
   start_date: {type: string, pattern: "^[0-9]{4}-[0-9]{2}-[0-9]{2}$", default: "2026-05-04", description: Date of the first day; each further day is the next calendar day.}
   start_time: {type: string, pattern: "^[0-9]{2}:[0-9]{2}:[0-9]{2}$", default: "09:00:00", description: Local time the robot starts each day.}
+  site_frame:
+    type: object
+    additionalProperties: false
+    description: >
+      Where this campaign's site frame sits in the scene's (world) frame: a shift and a turn about z.
+      The scene, the scan positions (`days[].scans[].at`), the robot's start and the slippery floors stay
+      in the scene's frame; the truth that is in the site frame (poses.json, paths/, calibration.json,
+      tracking.json) is written in this one (T_site_x = inv(T_world_site) T_world_x). A later campaign sets
+      up its own site frame; without this key the site frame is the scene's.
+    properties:
+      at: {type: array, items: {type: number}, minItems: 3, maxItems: 3, description: "Origin of the site frame in the scene's frame: x, y, z (m); default 0 0 0."}
+      yaw_deg: {type: number, description: "Its x axis turned this far counter-clockwise about z from the scene's; default 0."}
+  changes:
+    type: array
+    description: >
+      A later epoch of the site (simulator/changes.py): changes applied to the scene, which without them is
+      the earlier epoch. Heights z are above the floor of the wall's room; u is the scene coordinate along
+      the wall (x on south and north walls, y on west and east walls). With this key (even empty) the truth
+      adds epoch.json, changes.json and change/<scan>.npz (docs/simulation.md).
+    items:
+      type: object
+      additionalProperties: false
+      required: [type]
+      properties:
+        type:
+          enum: [plaster_loss, bulge, drum_gone, scaffold]
+          description: "plaster_loss: a rectangle of a wall face recessed by depth_m (bare mortar); bulge: the wall face pushed towards the room by amplitude_m cos^2(pi u / w) cos^2(pi v / h); drum_gone: a column ends at from_z; scaffold: tubes and planks standing in a room."
+        wall: {type: string, description: "plaster_loss, bulge: the id of the room whose wall face changes."}
+        side: {enum: [south, north, west, east], description: "plaster_loss, bulge: which of the room's walls (south: its lowest y)."}
+        centre: {type: array, items: {type: number}, minItems: 2, maxItems: 2, description: "plaster_loss, bulge: the rectangle's centre: u along the wall, z above the floor (m)."}
+        size_m:
+          type: array
+          items: {type: number, exclusiveMinimum: 0}
+          minItems: 2
+          maxItems: 3
+          description: "plaster_loss, bulge: width and height of the rectangle [w, h]; scaffold: length, depth and height [w, d, h]."
+        depth_m: {type: number, exclusiveMinimum: 0, maximum: 0.1, description: "plaster_loss: how deep the plaster is lost (m)."}
+        amplitude_m: {type: number, exclusiveMinimum: 0, maximum: 0.1, description: "bulge: its height at the centre (m)."}
+        column: {$ref: "#/$defs/xy", description: "drum_gone: the column's position [x, y] as in the scene's rooms."}
+        from_z: {type: number, description: "drum_gone: the column ends at this height; the drum above, up to the column's old top, is gone."}
+        at: {$ref: "#/$defs/xy", description: "scaffold: the centre of its footprint [x, y]."}
+        yaw_deg: {type: number, description: "scaffold: its length turned this far from the x axis (default 0)."}
+      allOf:
+        - if: {properties: {type: {const: plaster_loss}}, required: [type]}
+          then:
+            required: [wall, side, centre, size_m, depth_m]
+            propertyNames: {enum: [type, wall, side, centre, size_m, depth_m]}
+            properties: {size_m: {maxItems: 2}}
+        - if: {properties: {type: {const: bulge}}, required: [type]}
+          then:
+            required: [wall, side, centre, size_m, amplitude_m]
+            propertyNames: {enum: [type, wall, side, centre, size_m, amplitude_m]}
+            properties: {size_m: {maxItems: 2}}
+        - if: {properties: {type: {const: drum_gone}}, required: [type]}
+          then:
+            required: [column, from_z]
+            propertyNames: {enum: [type, column, from_z]}
+        - if: {properties: {type: {const: scaffold}}, required: [type]}
+          then:
+            required: [at, size_m]
+            propertyNames: {enum: [type, at, size_m, yaw_deg]}
+            properties: {size_m: {minItems: 3}}
   unregistrable_pairs:
     type: array
     default: []

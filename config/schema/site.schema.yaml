@@ -33,6 +33,12 @@ properties:
       stage's outputs as the run's targets): `import` (every scan and photo imported), `intrinsics` (the
       camera calibrated from the chessboard photos: a camera-only site with no scans), `registration`
       (the global poses). Without it the run goes to the archive deposit; a site with no scans must set it.
+  earlier:
+    $ref: "#/$defs/id"
+    description: >
+      The site id of an earlier campaign of the same site (config/sites/<earlier>.yaml): this campaign is a
+      later epoch, to be compared with it (monitoring). The workflow does not use it yet; the simulated
+      `demo-later` names `demo`.
   simulation:
     $ref: "simulation.schema.yaml"
     description: >

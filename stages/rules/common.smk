@@ -71,7 +71,16 @@ if SIMULATED:
 
     SIM_RAW_FILES = raw_files(config["days"], config["camera"])
     SIM_TRUTH_FILES = truth_files(
-        config["days"], config["simulation"]["tracking"]["enabled"]
+        config["days"],
+        config["simulation"]["tracking"]["enabled"],
+        "changes" in config["simulation"],
+    )
+    # The simulate rule's parameters: a later epoch's also name the earlier campaign (only then, so that
+    # no other site's parameters change and nothing reruns).
+    SIM_PARAMS = (
+        dict(config["simulation"], earlier=config["earlier"])
+        if "earlier" in config
+        else config.get("simulation")
     )
 
 

@@ -14,7 +14,7 @@ if SIMULATED:
         resources:
             mem_mb=6000,
         params:
-            simulation=config.get("simulation"),
+            simulation=SIM_PARAMS,
             # The folders, from the outputs (lint: no hard-coded prefixes of outputs).
             raw_dir=lambda w, output: output.raw[0][: -len(SIM_RAW_FILES[0]) - 1],
             truth_dir=lambda w, output: output.truth[0][: -len(SIM_TRUTH_FILES[0]) - 1],
