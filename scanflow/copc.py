@@ -191,7 +191,7 @@ class CopcWriter:
         header.vlrs.append(laspy.VLR("laszip encoded", 22204, "lazrs variable chunks", laz_vlr.record_data()))
         header.number_of_evlrs = 1
         nodes: list[tuple[tuple[int, int, int, int], int]] = []  # (key, points) in chunk order
-        upper: dict[tuple, list[np.ndarray]] = {}
+        upper: set[tuple] = set()  # nodes above the bucket level: their points gather in spill files
         with open(self.path, "w+b") as f:
             header.write_to(f)
             if f.tell() != header.offset_to_point_data:
@@ -225,13 +225,17 @@ class CopcWriter:
                 batch = []
                 for j, (a, b) in enumerate(zip(starts, np.r_[starts[1:], len(records)])):
                     key = (int(level[a]), *(int(v) for v in xyz[j]))
-                    if key[0] < self.bucket_level:  # a copy: a view would keep the whole bucket alive to the end
-                        upper.setdefault(key, []).append(records[a:b].copy())
+                    if key[0] < self.bucket_level:  # on disk: about 3 % of all points, which grows with the campaign
+                        with open(self._upper_file(key), "ab") as spilled:
+                            records[a:b].tofile(spilled)
+                        upper.add(key)
                     else:
                         batch.append((key, records[a:b]))
                 chunks(batch)
                 del records, level, code, node, order, prio, batch
-            chunks([(key, np.concatenate(upper[key])) for key in sorted(upper)])
+            for key in sorted(upper):  # one node in memory at a time
+                chunks([(key, np.fromfile(self._upper_file(key), dtype=self.dtype))])
+                self._upper_file(key).unlink()
             compressor.done()
             evlr_start = f.tell()
             f.seek(header.offset_to_point_data)
@@ -248,6 +252,9 @@ class CopcWriter:
         levels = sorted({k[0] for k, _ in nodes})
         return {"nodes": len(nodes), "levels": [levels[0], levels[-1]], "points": int(sum(n for _, n in nodes)),
                 "bucket_level": self.bucket_level, "buckets": len(self.buckets)}  # fmt: skip
+
+    def _upper_file(self, key: tuple) -> Path:
+        return self.spill / ("upper-" + "-".join(str(v) for v in key) + ".bin")
 
     def _hierarchy(self, nodes, table, first_chunk: int) -> bytes:
         if len(table) != len(nodes):

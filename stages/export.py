@@ -158,6 +158,7 @@ def _export(parts: list, scans: list[str], summaries: list[str], poses: str, pos
                                    "coloured": int(coloured.sum()) if coloured is not None else 0}  # fmt: skip
                 log.info("[%d/%d] %s: %d points", n, len(kept), scan_id, len(scan.xyz))
             stream.close()
+            del scan, coloured  # the last scan's arrays: not held through the octree and the E57
         log.info("COPC: building the octree of %d points (%d buckets)", total, len(copc.buckets))
         copc_summary = copc.close()
         shutil.rmtree(spill)
