@@ -1,6 +1,7 @@
 """Benchmark: how time and memory grow with the number of dense scans (issue #19).
 
     python bench/scale.py [--scans 2 4 8] [--step-deg 0.06] [--workdir DIR] [--cores 2] [--json FILE]
+    python bench/scale.py --from-json FILE   # the tables again from a saved run
 
 Runs the first N scans of the dense site family (``bench/sites/dense.yaml``: the demo's house at 0.06 deg,
 about 10 M points a scan) for each N, each in its own folder, as ``bench/campaign.py`` does: the raw data
@@ -11,7 +12,8 @@ each job's wall time, CPU time and peak resident set, and prints
   scan (per-scan stages: one job a scan) or per pair (campaign stages that walk the pairs: FBR, ICP);
 - the ratios of the largest N to the smallest, side by side in one run (the host is shared: absolute
   times drift, ratios hold): peak memory per job (target <= 1.25, held for the jobs above 500 MB) and
-  time per scan or pair (<= 1.3; the other campaign jobs grow with the scans by design);
+  CPU time per scan or pair (<= 1.3; wall time beside it, which also counts the load of the host and of
+  the jobs running side by side; the other campaign jobs grow with the scans by design);
 - the per-stage figures at the largest N against issue #19's targets at 10 M points;
 - a projection for the dense garden house (59 scans, 58 sequential pairs) on 2 cores and on a cluster.
 
@@ -94,11 +96,12 @@ def per_stage(run: dict) -> dict:
         s["per_scan"] &= Path(r["job"]).name in scan_ids
     for stage, s in out.items():
         if stage in PAIR_STAGES:
-            s["unit"], s["per_unit_s"] = "pair", s["wall_s"] / max(1, run["pairs"])
+            s["unit"], units = "pair", max(1, run["pairs"])
         elif s["per_scan"] and s["jobs"] == run["scans"]:
-            s["unit"], s["per_unit_s"] = "scan", s["wall_s"] / run["scans"]
+            s["unit"], units = "scan", run["scans"]
         else:
-            s["unit"], s["per_unit_s"] = "run", s["wall_s"]
+            s["unit"], units = "run", 1
+        s["per_unit_s"], s["per_unit_cpu_s"] = s["wall_s"] / units, s["cpu_s"] / units
     return out
 
 
@@ -127,27 +130,36 @@ def report(runs: list[dict]) -> list[str]:
             cells.append("-" if s is None else f"{s['wall_s']:.1f} / {s['cpu_s']:.1f} / {s['peak_mb']:.0f} / {s['per_unit_s']:.2f}")
         print(f"| {name} | {stages[last['scans']][name]['unit']} | " + " | ".join(cells) + " |")
     missed = []
+    # Time per unit is held on CPU seconds: a job's wall time also counts what the host's other work and
+    # the per-scan jobs running side by side took from it (the wall ratio is printed beside it).
     print(f"\n| stage | peak MB per job, {last['scans']} / {first['scans']} scans (<= {RATIO_MEMORY}) | "
-          f"time per unit, {last['scans']} / {first['scans']} scans (<= {RATIO_TIME}) |\n|---|---:|---:|")
+          f"CPU time per unit, {last['scans']} / {first['scans']} scans (<= {RATIO_TIME}) | wall time per unit |"
+          "\n|---|---:|---:|---:|")
     for name in names:
         a, b = stages[first["scans"]].get(name), stages[last["scans"]][name]
         if a is None or not a["peak_mb"] or not a["per_unit_s"]:
             continue
-        mem, t = b["peak_mb"] / a["peak_mb"], b["per_unit_s"] / a["per_unit_s"]
+        mem, wall = b["peak_mb"] / a["peak_mb"], b["per_unit_s"] / a["per_unit_s"]
+        t = b["per_unit_cpu_s"] / a["per_unit_cpu_s"] if a["per_unit_cpu_s"] else wall
         flags = []
         if mem > RATIO_MEMORY and b["peak_mb"] > MEMORY_FLOOR_MB:
             flags.append(f"{name} memory x{mem:.2f} > {RATIO_MEMORY}")
-        if b["unit"] != "run" and t > RATIO_TIME and b["per_unit_s"] > 0.5:  # sub-second: start-up noise
-            flags.append(f"{name} time per {b['unit']} x{t:.2f} > {RATIO_TIME}")
+        if b["unit"] != "run" and t > RATIO_TIME and b["per_unit_cpu_s"] > 0.5:  # sub-second: start-up noise
+            flags.append(f"{name} CPU time per {b['unit']} x{t:.2f} > {RATIO_TIME}")
         missed += flags
-        time_cell = "(grows with the scans)" if b["unit"] == "run" else f"{t:.2f}" + (" MISSED" if any("time" in f for f in flags) else "")
-        print(f"| {name} | {mem:.2f}{' MISSED' if any('memory' in f for f in flags) else ''} | {time_cell} |")
+        grows = b["unit"] == "run"
+        time_cell = "(grows with the scans)" if grows else f"{t:.2f}" + (" MISSED" if any("time" in f for f in flags) else "")
+        print(f"| {name} | {mem:.2f}{' MISSED' if any('memory' in f for f in flags) else ''} | {time_cell} | "
+              f"{'-' if grows else f'{wall:.2f}'} |")
     s = stages[last["scans"]]
     per_scan_jobs = [n for n in names if s[n]["unit"] == "scan"]
     per_scan_total = sum(s[n]["per_unit_s"] for n in per_scan_jobs)
     print(f"\nIssue #19's targets at {mean_points / 1e6:.1f} M points a scan, from the {last['scans']}-scan run:")
     print("| figure | measured | target | |\n|---|---:|---:|---|")
-    rows = [(f"per-scan stages together ({', '.join(per_scan_jobs)}) per scan", per_scan_total, PER_SCAN_TARGET_S)]
+    per_scan_cpu = sum(s[n]["per_unit_cpu_s"] for n in per_scan_jobs)
+    # the issue's per-scan target is compute: CPU seconds (the wall, which the host's load inflates, beside it)
+    rows = [(f"per-scan stages together ({', '.join(per_scan_jobs)}) per scan, CPU (wall {per_scan_total:.1f} s)",
+             per_scan_cpu, PER_SCAN_TARGET_S)]  # fmt: skip
     rows += [(f"{n} per pair", s[n]["per_unit_s"], t) for n, t in TARGETS_PER_PAIR_S.items() if n in s]
     rows += [(f"{n} per scan", s[n]["wall_s"] / last["scans"], t) for n, t in TARGETS_PER_SCAN_S.items() if n in s]
     for what, got, target in rows:
@@ -179,7 +191,12 @@ def main() -> int:
     ap.add_argument("--workdir", type=Path, help="run here (kept); default a temporary folder, removed")
     ap.add_argument("--cores", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write the measurements here")
+    ap.add_argument("--from-json", type=Path, help="print the tables of a run saved with --json (nothing is run)")
     args = ap.parse_args()
+    if args.from_json:
+        missed = report(json.loads(args.from_json.read_text())["runs"])
+        print("\nratio targets: " + ("all met" if not missed else "MISSED: " + "; ".join(missed)))
+        return 1 if missed else 0
     root = args.workdir or Path(tempfile.mkdtemp(prefix="scanflow-scale-"))
     try:
         runs = [measure(n, args.step_deg, root, args.cores) for n in sorted(args.scans)]

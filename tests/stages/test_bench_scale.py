@@ -38,7 +38,7 @@ def test_units_ratios_and_projection(scale, capsys):
     missed = scale.report([_run(2, 10.0, 4.0, 6.0, 800.0), _run(8, 14.0, 4.2, 18.0, 1100.0)])
     out = capsys.readouterr().out
     # import: 14 / 10 s a scan (x1.4) misses; ICP x1.05 holds; export memory x1.375 above 500 MB misses
-    assert missed == ["import time per scan x1.40 > 1.3", "export memory x1.38 > 1.25"]
+    assert missed == ["import CPU time per scan x1.40 > 1.3", "export memory x1.38 > 1.25"]
     # export grows 6 -> 18 s from 2 to 8 scans: 2 s a scan, 2 + 2 x 59 = 120 s at 59 scans
     assert scale.linear(6.0, 18.0, 2, 8, 59) == pytest.approx(120.0)
     # 2 cores: 14 x 59 / 2 = 413 s, ICP 4.2 x 58 = 243.6 s, the rest on the line: 120 + 2 (photos) = 122 s
