@@ -13,6 +13,8 @@ Pure and cheap (no geometry): the workflow derives its DAG from it when it reads
 
 from __future__ import annotations
 
+import math
+
 import datetime as dt
 
 
@@ -28,6 +30,19 @@ def photo_files(folder: str, stem: str, count: int) -> list[str]:
 def day_date(sim: dict, index: int) -> str:
     start = dt.date.fromisoformat(sim["start_date"])
     return (start + dt.timedelta(days=index)).isoformat()
+
+
+def start_in_site(start, site_frame: dict | None) -> list[float]:
+    """The robot's nominal start [x, y, yaw_deg], given in the scene's frame, in the campaign's site frame
+    (``simulation.site_frame``: where the site frame sits in the scene; the days' ``start`` is site frame)."""
+    x, y, yaw = (float(v) for v in start)
+    if not site_frame:
+        return [x, y, yaw]
+    x0, y0 = (float(v) for v in site_frame.get("at", [0.0, 0.0, 0.0])[:2])
+    turn = float(site_frame.get("yaw_deg", 0.0))
+    c, s = math.cos(math.radians(turn)), math.sin(math.radians(turn))
+    dx, dy = x - x0, y - y0
+    return [c * dx + s * dy, -s * dx + c * dy, yaw - turn]
 
 
 def derive_days(sim: dict) -> list[dict]:
@@ -51,7 +66,7 @@ def derive_days(sim: dict) -> list[dict]:
                 "id": d,
                 "date": day_date(sim, index),
                 # the operator knows where the robot is parked each morning, not the few cm and degrees it is off
-                "start": [float(v) for v in sim["robot"].get("start", sim["days"][0]["scans"][0]["at"])],
+                "start": start_in_site(sim["robot"].get("start", sim["days"][0]["scans"][0]["at"]), sim.get("site_frame")),
                 "scans": [
                     {
                         "id": s["id"],

@@ -437,3 +437,15 @@ def test_demo_later_changes_are_seen_by_both_campaigns_and_the_scaffold_blocks_n
                     hits = sc_.cast(o[None], vec / dist[:, None])
                     seen += np.mean(np.abs(hits.t - dist) < 0.03) > 0.6
             assert seen >= 3, (kind, config["site"]["id"], seen)
+
+
+def test_the_days_start_is_given_in_the_site_frame():
+    from scanflow.simulated_layout import start_in_site
+    from scanflow import se3
+
+    frame = {"at": [0.35, -0.2, 0.0], "yaw_deg": 7.0}
+    x, y, yaw = start_in_site([0.9, 1.2, 40.0], frame)
+    T_world_site = se3.from_axis_angle([0, 0, 1], np.radians(7.0), [0.35, -0.2, 0.0])
+    back = T_world_site @ np.array([x, y, 0.0, 1.0])
+    assert np.allclose(back[:2], [0.9, 1.2], atol=1e-12) and yaw == pytest.approx(33.0)
+    assert start_in_site([0.9, 1.2, 40.0], None) == [0.9, 1.2, 40.0]
