@@ -304,18 +304,7 @@ def apply_changes(scene, changes, path: str = "simulation.changes"):
     v, f, mat, own = mesh.arrays()
     facts = dict(scene._facts)
     hook = WallChanges([c for c in items if c["type"] in ("plaster_loss", "bulge")], n0 + len(f))
-    later = sc.Scene(
-        np.vstack([vertices, v]),
-        np.vstack([scene.triangles, f + len(vertices)]),
-        np.concatenate([scene.material, mat]),
-        np.concatenate([scene.owner, own]),
-        params,
-        scene.seed,
-        facts,
-        {key: np.array(v_, float).reshape(-1, 6 if key == "rects" else 3) for key, v_ in obst.items()},
-        plan,
-        changes=hook,
-    )
+    later = scene.appended((v, f, mat, own), params, facts, obst, plan, hook, vertices=vertices)
     later.changes = items
     later.scaffold_owners = np.array([c["owner"] for c in items if c["type"] == "scaffold"], np.int64)
     return later

@@ -904,20 +904,28 @@ class Scene:
         facts = dict(self._facts)
         facts["objects"] = list(self.objects) + added
         facts["chandeliers"] = chandeliers
-        scene = Scene(
-            np.vstack([self.vertices, v]),
-            np.vstack([self.triangles, f + len(self.vertices)]),
+        # the objects' triangles come after the changed ones: no wall face among them
+        scene = self.appended((v, f, mat, own), params, facts, obst, plan, self._changes)
+        scene.changes, scene.scaffold_owners = self.changes, self.scaffold_owners
+        return scene
+
+    def appended(self, arrays, params, facts, obstacles: dict, plan, changes, vertices=None) -> "Scene":
+        """A new scene: this one's triangles (on ``vertices``, default its own) and the mesh ``arrays``
+        (vertices, triangles, material, owner) after them, with the given facts, obstacles and plan."""
+        v, f, mat, own = arrays
+        base = self.vertices if vertices is None else vertices
+        return Scene(
+            np.vstack([base, v]),
+            np.vstack([self.triangles, f + len(base)]),
             np.concatenate([self.material, mat]),
             np.concatenate([self.owner, own]),
             params,
             self.seed,
             facts,
-            {k: np.array(v_, float).reshape(-1, 6 if k == "rects" else 3) for k, v_ in obst.items()},
+            {k: np.array(v_, float).reshape(-1, 6 if k == "rects" else 3) for k, v_ in obstacles.items()},
             plan,
-            changes=self._changes,  # the objects' triangles come after the changed ones: no wall face among them
+            changes=changes,
         )
-        scene.changes, scene.scaffold_owners = self.changes, self.scaffold_owners
-        return scene
 
 
 # ---------------------------------------------------------------------------------------------------
