@@ -69,11 +69,8 @@ def read_scan(path: str | Path) -> Scan:
         if c.startswith(META_TAG):
             meta = json.loads(c[len(META_TAG) :])
     pose = meta.pop("pose_prior_T_site_scan", None)
-    xyz = np.empty((len(v), 3))  # filled column by column from the memory-mapped records: 3x faster
-    for k, axis in enumerate("xyz"):  # than column_stack and a float64 copy at 10 M points
-        xyz[:, k] = v[axis]
     return Scan(
-        xyz=xyz,
+        xyz=_columns(v, ("x", "y", "z"), np.float64),
         reflectance=np.asarray(v["reflectance"]) if "reflectance" in names else None,
         row=np.asarray(v["row"]) if "row" in names else None,
         column=np.asarray(v["column"]) if "column" in names else None,
@@ -84,8 +81,10 @@ def read_scan(path: str | Path) -> Scan:
     )
 
 
-def _columns(v: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
-    out = np.empty((len(v), len(names)), dtype=np.result_type(*(v.dtype[n] for n in names)))
+def _columns(v: np.ndarray, names: tuple[str, ...], dtype=None) -> np.ndarray:
+    """Fields of the (memory-mapped) records as columns, filled one by one: 3x faster than column_stack
+    and a copy to float64 at 10 M points."""
+    out = np.empty((len(v), len(names)), dtype=dtype or np.result_type(*(v.dtype[n] for n in names)))
     for k, name in enumerate(names):
         out[:, k] = v[name]
     return out

@@ -23,6 +23,7 @@ from scanflow.config import load_site  # noqa: E402
 from scanflow.odometry import integrate_wheels  # noqa: E402
 from simulator import changes as epoch  # noqa: E402
 from simulator.scene import build_scene  # noqa: E402
+from simulator.simulate import planar  # noqa: E402
 
 DAY_COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -57,9 +58,7 @@ def overview(site_config: str, results: str, out: str, scan_id: str | None = Non
         colour = DAY_COLOURS[k % len(DAY_COLOURS)]
         path = read_log(truth / "paths" / f"{day['id']}.csv", "scanflow-true-path v1", {"t_s": float, "x_m": float, "y_m": float, "yaw_rad": float})
         if T_world_site is not None:
-            R, t = T_world_site[:2, :2], T_world_site[:2, 3]
-            path["x_m"], path["y_m"] = R[0, 0] * path["x_m"] + R[0, 1] * path["y_m"] + t[0], R[1, 0] * path["x_m"] + R[1, 1] * path["y_m"] + t[1]
-            path["yaw_rad"] = path["yaw_rad"] + np.arctan2(R[1, 0], R[0, 0])
+            path["x_m"], path["y_m"], path["yaw_rad"] = planar(T_world_site, path["x_m"], path["y_m"], path["yaw_rad"])
         start = (path["x_m"][0], path["y_m"][0], path["yaw_rad"][0])
         ax.plot(path["x_m"], path["y_m"], "-", color=colour, lw=2, label=f"{day['id']}: true path")
         for use_imu, style in ((False, ":"), (True, "--")):

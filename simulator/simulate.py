@@ -28,7 +28,7 @@ import numpy as np
 
 from drivers.csv_log import write_log
 from scanflow import se3
-from scanflow.files import atomic_path, write_json
+from scanflow.files import write_json, write_npz
 from scanflow.odometry import mount_transform, robot_pose  # the same robot and mount the odometry stage assumes
 from scanflow.simulated_layout import capture_ids, day_date
 from simulator import camera as cam
@@ -229,13 +229,17 @@ def _in_site(T_site_world, T: np.ndarray) -> np.ndarray:
     return T if T_site_world is None else T_site_world @ T
 
 
+def planar(T: np.ndarray, x, y, yaw):
+    """Ground-plane positions and headings moved by ``T`` (a rotation about z and a shift)."""
+    R, t = T[:2, :2], T[:2, 3]
+    return R[0, 0] * x + R[0, 1] * y + t[0], R[1, 0] * x + R[1, 1] * y + t[1], yaw + np.arctan2(R[1, 0], R[0, 0])
+
+
 def _write_path(path: Path, traj, T_site_world=None) -> None:
     step = max(1, len(traj.t) // max(1, int(traj.t[-1] * 10)))  # 10 Hz is plenty for plots and checks
     x, y, yaw = traj.x[::step], traj.y[::step], traj.yaw[::step]
     if T_site_world is not None:  # the site frame's z axis is the scene's (site_frame is a yaw and a shift)
-        R, t = T_site_world[:2, :2], T_site_world[:2, 3]
-        x, y = R[0, 0] * x + R[0, 1] * y + t[0], R[1, 0] * x + R[1, 1] * y + t[1]
-        yaw = yaw + np.arctan2(R[1, 0], R[0, 0])
+        x, y, yaw = planar(T_site_world, x, y, yaw)
     rows = {"t_s": traj.t[::step], "x_m": x, "y_m": y, "yaw_rad": yaw}
     write_log(path, "scanflow-true-path v1", {k: "%.6f" for k in rows}, rows)
 
@@ -281,12 +285,6 @@ def _write_epoch(truth: Path, scene, earlier, T_world_earlier, T_world_site) -> 
             "changes": epoch.describe(scene.changes, frames),
         },
     )
-
-
-def _write_npz(path: Path, **arrays) -> None:
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
 
 
 def _plan_intrinsic_photos(sim, scene, camera, T_site_scan, T_scan_camera0, tasks, rng) -> dict:
@@ -455,12 +453,12 @@ def _run_task(job) -> str:
     changed = ""
     if kind == "scan":
         _, true_rgb = scene.surface(sim_scan.true_site, sim_scan.prim)
-        _write_npz(truth / "colour" / f"{pid}.npz", rgb=true_rgb, visible=np.packbits(visible, axis=1), photos=len(photos))
+        write_npz(truth / "colour" / f"{pid}.npz", rgb=true_rgb, visible=np.packbits(visible, axis=1), photos=len(photos))
         if "changes" in sim:
             from simulator.changes import KINDS, point_truth
 
             change_m, point_kind = point_truth(scene, sim_scan.true_site, sim_scan.prim)
-            _write_npz(truth / "change" / f"{pid}.npz", change_m=change_m, kind=point_kind)
+            write_npz(truth / "change" / f"{pid}.npz", change_m=change_m, kind=point_kind)
             counts = np.bincount(point_kind, minlength=len(KINDS))
             changed = " (" + ", ".join(f"{KINDS[k]} {counts[k]}" for k in range(1, len(KINDS))) + ")"
     return f"{pid}: {len(sim_scan.xyz)} points{changed}, {len(photos)} photos"
