@@ -23,3 +23,4 @@ dependencies:
       - snakemake-executor-plugin-slurm==2.8.0
       - threadpoolctl==3.6.0
       - numba==0.68.1
+      - py4dgeo==1.2.0
