@@ -149,6 +149,14 @@ def _fill_stage_defaults(config: dict, path: Path) -> None:
             _schema_check(config["stages"].setdefault(name, {}), SCHEMA.parent / spec["$ref"], path, prefix=["stages", name])
 
 
+def stage_section(name: str, values: dict | None, source: str | Path = "params") -> dict:
+    """One stage section (its own schema file) validated and with its defaults: a stage script run from
+    the command line gets the values a site file would give it."""
+    data = dict(values or {})
+    _schema_check(data, SCHEMA.parent / f"{name}.schema.yaml", Path(source), prefix=["stages", name])
+    return data
+
+
 def _derive_simulated_days(config: dict, path: Path) -> None:
     """A simulated site's days come from its simulation block (scanflow/simulated_layout.py)."""
     from scanflow.simulated_layout import derive_camera, derive_days, derive_robot

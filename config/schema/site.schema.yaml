@@ -37,8 +37,9 @@ properties:
     $ref: "#/$defs/id"
     description: >
       The site id of an earlier campaign of the same site (config/sites/<earlier>.yaml): this campaign is a
-      later epoch, to be compared with it (monitoring). The workflow does not use it yet; the simulated
-      `demo-later` names `demo`.
+      later epoch, compared with it (monitoring: stages.epoch registers it onto the earlier, stages.change
+      finds what changed). The earlier campaign's results (results/<earlier>/: its global poses, imported
+      scans and panoramas) are read, never recomputed: run it first. The simulated `demo-later` names `demo`.
   simulation:
     $ref: "simulation.schema.yaml"
     description: >
@@ -131,6 +132,8 @@ properties:
       global: {$ref: "global.schema.yaml", default: {}}
       floorplan: {$ref: "floorplan.schema.yaml", default: {}}
       deposit: {$ref: "deposit.schema.yaml", default: {}}
+      epoch: {$ref: "epoch.schema.yaml", default: {}}
+      change: {$ref: "change.schema.yaml", default: {}}
       colour:
         type: object
         additionalProperties: false

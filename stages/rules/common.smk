@@ -373,9 +373,43 @@ def final_targets():
     poses = [pose_file(s) for s in POSE_SOURCES]
     if STOP_AFTER == "registration":
         return poses
-    return poses + [
+    return poses + ([f"{RESULTS}/epoch/epoch.json"] if EARLIER else []) + [
         f"{RESULTS}/report/metrics.json",
         f"{EXPORT}/export.json",
         f"{RESULTS}/report/index.html",
         f"{RESULTS}/deposit",
     ]
+
+
+# Monitoring: a later campaign names an earlier one (`earlier`), whose results are read, never
+# recomputed (its files are inputs no rule of this run makes: Snakemake reruns the epoch and change
+# stages when they are newer). A campaign that does not exist or has no global poses stops the run here.
+EARLIER = config.get("earlier") if REGISTER else None
+if EARLIER:
+    from scanflow.epoch import earlier_scan_ids
+
+    try:
+        EARLIER_SCAN_IDS = earlier_scan_ids("results", EARLIER)
+    except ScanflowError as e:
+        sys.exit(f"scanflow: {CONFIG_FILE}: {e.one_line()}")
+    EARLIER_RESULTS = f"results/{EARLIER}"
+    EARLIER_FILES = {
+        "earlier_poses": f"{EARLIER_RESULTS}/poses/global.json",
+        "earlier_covariance": f"{EARLIER_RESULTS}/poses/global_covariance.json",
+        "earlier_scans": [f"{EARLIER_RESULTS}/import/{s}.ply" for s in EARLIER_SCAN_IDS],
+    }
+    # FBR panoramas, for the coarse step: only where both campaigns have them.
+    EPOCH_PANORAMAS = STAGES["epoch"]["coarse"] == "fbr"
+    if EPOCH_PANORAMAS:
+        EARLIER_FILES["earlier_panoramas"] = [
+            f"{EARLIER_RESULTS}/panoramas/{s}" for s in EARLIER_SCAN_IDS
+        ]
+
+
+def epoch_inputs(wildcards):
+    files = dict(EARLIER_FILES)
+    files.pop("earlier_covariance")
+    files |= {"scans": SCAN_FILES, "poses": pose_file("global")}
+    if EPOCH_PANORAMAS:
+        files["panoramas"] = expand(f"{RESULTS}/panoramas/{{scan}}", scan=SCAN_IDS)
+    return files
