@@ -373,12 +373,16 @@ def final_targets():
     poses = [pose_file(s) for s in POSE_SOURCES]
     if STOP_AFTER == "registration":
         return poses
-    return poses + ([f"{RESULTS}/epoch/epoch.json"] if EARLIER else []) + [
-        f"{RESULTS}/report/metrics.json",
-        f"{EXPORT}/export.json",
-        f"{RESULTS}/report/index.html",
-        f"{RESULTS}/deposit",
-    ]
+    return (
+        poses
+        + ([f"{RESULTS}/epoch/epoch.json"] if EARLIER else [])
+        + [
+            f"{RESULTS}/report/metrics.json",
+            f"{EXPORT}/export.json",
+            f"{RESULTS}/report/index.html",
+            f"{RESULTS}/deposit",
+        ]
+    )
 
 
 # Monitoring: a later campaign names an earlier one (`earlier`), whose results are read, never
@@ -396,7 +400,9 @@ if EARLIER:
     EARLIER_FILES = {
         "earlier_poses": f"{EARLIER_RESULTS}/poses/global.json",
         "earlier_covariance": f"{EARLIER_RESULTS}/poses/global_covariance.json",
-        "earlier_scans": [f"{EARLIER_RESULTS}/import/{s}.ply" for s in EARLIER_SCAN_IDS],
+        "earlier_scans": [
+            f"{EARLIER_RESULTS}/import/{s}.ply" for s in EARLIER_SCAN_IDS
+        ],
     }
     # FBR panoramas, for the coarse step: only where both campaigns have them.
     EPOCH_PANORAMAS = STAGES["epoch"]["coarse"] == "fbr"
