@@ -399,6 +399,19 @@ class FreeSpace:
         seen = np.isfinite(surface)
         return float(np.count_nonzero(r[seen] < surface[seen] - tolerance_m) / max(np.count_nonzero(seen), 1))
 
+    def seen_through(self, points: np.ndarray, tolerance_m: float) -> np.ndarray:
+        """Per point (this scan's frame): does it lie in this scan's free space (nearer than the nearest
+        surface the scan measured in its direction, by more than the tolerance)? Points within the
+        minimum range are not judged (False)."""
+        points = np.asarray(points, dtype=float)
+        out = np.zeros(len(points), bool)
+        r = np.linalg.norm(points, axis=1)
+        keep = np.flatnonzero(r > FREE_SPACE_MIN_RANGE_M)
+        bins, r_keep = self._bins(points[keep])
+        surface = self.nearest[bins]
+        out[keep] = np.isfinite(surface) & (r_keep < surface - tolerance_m)
+        return out
+
 
 def free_space_violation(fa: FreeSpace, fb: FreeSpace, T_a_b: np.ndarray, tolerance_m: float) -> float:
     """The larger of b's points in a's free space and a's points in b's (a pose must satisfy both)."""

@@ -39,6 +39,14 @@ properties:
     description: >
       Half the cylinder's length: changes beyond it along the normal are not measured by M3C2 (a surface gone
       or new is found by the free-space test instead).
+  aggregation:
+    enum: [median, mean]
+    default: median
+    description: >
+      How each cylinder's points give its position along the normal: median with the interquartile range as
+      spread (py4dgeo's robust aggregation), or Lague's mean and standard deviation. The median is not
+      pulled by the few points of a reveal or a column's far side a cylinder catches at an edge (demo:
+      0.82 % of the unchanged core points flagged against 0.96 % with the mean).
   min_points:
     type: integer
     minimum: 2
@@ -64,6 +72,15 @@ properties:
     description: >
       A floor under the registration uncertainty along the normal (1 sigma), for campaigns whose covariances
       are not trusted (0: the covariances as they are).
+  registration_from_stable:
+    type: boolean
+    default: true
+    description: >
+      Also estimate the registration error from the distances themselves, as Lague et al. (2013) advise:
+      the robust spread of the M3C2 distances over the compared core points (most of a monument does not
+      change) less what the cylinders' spreads explain; the larger of it and the covariances' figure is
+      used. The covariances alone are too small where the pose graph's point pairs are taken as
+      independent (demo: 0.24 mm against about 0.5 mm of true registration error).
   colour_limit_m:
     type: number
     exclusiveMinimum: 0

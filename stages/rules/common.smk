@@ -375,7 +375,7 @@ def final_targets():
         return poses
     return (
         poses
-        + ([f"{RESULTS}/epoch/epoch.json"] if EARLIER else [])
+        + ([f"{RESULTS}/change/change.json"] if EARLIER else [])
         + [
             f"{RESULTS}/report/metrics.json",
             f"{EXPORT}/export.json",
