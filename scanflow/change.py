@@ -284,3 +284,18 @@ def _normals_towards(cloud: np.ndarray, at: np.ndarray, origins: np.ndarray, rad
     flip = np.einsum("ij,ij->i", out, origins - at) < 0
     out[flip] *= -1
     return out
+
+
+def read_change_laz(path: str) -> dict:
+    """change.laz back as arrays: xyz, distance_m, lod_m, significant, kind."""
+    import laspy
+
+    try:
+        las = laspy.read(path)
+        return {"xyz": np.column_stack([las.x, las.y, las.z]).astype(float),
+                "distance_m": np.asarray(las.distance_m, float), "lod_m": np.asarray(las.lod_m, float),
+                "significant": np.asarray(las.significant, np.uint8), "kind": np.asarray(las.kind, np.uint8)}  # fmt: skip
+    except FileNotFoundError:
+        raise ScanflowError(path, None, "file not found") from None
+    except (AttributeError, ValueError, laspy.errors.LaspyException) as e:
+        raise ScanflowError(path, None, f"not a change LAZ of the change stage: {e}") from None

@@ -162,6 +162,7 @@ def evaluate(
     scans: list[str] | None = None,
     out_topview: str | None = None,
     site: str = "",
+    change_files: dict[str, str] | None = None,
 ) -> None:
     log = logging.getLogger("scanflow.evaluate")
     result = {}
@@ -191,7 +192,24 @@ def evaluate(
     if truth_colour and colour_choices:
         result["colour"] = evaluate_colour(truth_colour, colour_choices)
         log.info("colour: wrong %s, coverage %.3f", result["colour"]["wrong_colour_fraction"], result["colour"]["coverage_of_visible"])
+    if change_files:
+        result["change"] = evaluate_change(change_files, truth)
+        c = result["change"]
+        log.info("change: epoch %.2f mm / %.4f deg (without robust weights %.2f mm), changed >= 1 cm detected %.1f %%, "
+                 "unchanged flagged %.2f %%, patch median %.2f mm", 1000 * c["epoch_trans_err_m"], c["epoch_rot_err_deg"],
+                 1000 * c["epoch_without_robust_weights"]["trans_err_m"], 100 * (c["changed_detected_fraction"] or 0),
+                 100 * (c["stable_flagged_fraction"] or 0), 1000 * (c["patch_median_m"] or float("nan")))  # fmt: skip
     write_json(out_evaluation, result)
+
+
+def evaluate_change(files: dict[str, str], truth: dict) -> dict:
+    """A later campaign's epoch registration and change detection against the simulated truth."""
+    from scanflow.change import read_change_laz
+    from scanflow.change_truth import evaluate_change as compare
+
+    return compare(read_change_laz(files["change"]), read_json(files["epoch"]), read_json(files["truth_epoch"]),
+                   read_json(files["truth_changes"]), read_poses(files["earlier_poses"]),
+                   read_poses(files["earlier_truth_poses"]), read_poses(files["poses"]), truth)  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -235,7 +253,12 @@ def _from_snakemake(smk) -> dict:
         scans=list(i.get("scans", [])),
         out_topview=smk.output.get("topview"),
         site=smk.params.site,
+        change_files={k: str(i.get(f"change_{k}")) for k in CHANGE_INPUTS} if i.get("change_change") else None,
     )
+
+
+# The evaluate rule's inputs of a later campaign (change_<key>), where its truth has the changes.
+CHANGE_INPUTS = ("change", "epoch", "truth_epoch", "truth_changes", "earlier_poses", "earlier_truth_poses", "poses")
 
 
 if __name__ == "__main__":

@@ -302,6 +302,16 @@ def evaluate_inputs(wildcards):
             files["intrinsics"] = f"{RESULTS}/camera/intrinsics.json"
             if SINGLE_CALIBRATION:
                 files["single_extrinsic"] = [f"{RESULTS}/camera/extrinsics-single.json"]
+        if EARLIER and "changes" in config["simulation"]:
+            files |= {
+                "change_change": f"{RESULTS}/change/change.laz",
+                "change_epoch": f"{RESULTS}/epoch/epoch.json",
+                "change_truth_epoch": f"{TRUTH}/epoch.json",
+                "change_truth_changes": f"{TRUTH}/changes.json",
+                "change_earlier_poses": EARLIER_FILES["earlier_poses"],
+                "change_earlier_truth_poses": f"{EARLIER_RESULTS}/truth/poses.json",
+                "change_poses": pose_file("global"),
+            }
         if COLOUR_SCAN_IDS:
             files["truth_colour"] = expand(
                 f"{TRUTH}/colour/{{scan}}.npz", scan=COLOUR_SCAN_IDS
