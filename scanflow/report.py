@@ -115,6 +115,7 @@ def gather_inputs(results: str | Path, config: dict) -> dict:
         "single": optional("camera/extrinsics-single.json"),
     }
     topview = results / "evaluate" / "topview.png"
+    change_map, stable = results / "change" / "change_map.png", results / "epoch" / "stable.png"
     fbr_overrides = ((config.get("stages") or {}).get("fbr") or {}).get("pairs") or []
     return dict(
         registration={k: v for k, v in registration.items() if v is not None},
@@ -126,6 +127,10 @@ def gather_inputs(results: str | Path, config: dict) -> dict:
         benchmarks=read_benchmarks(results / "benchmarks"),
         days=config.get("days"),
         fbr_overrides=[sorted(o["pair"]) for o in fbr_overrides if "pair" in o],
+        change=optional("change/change.json"),
+        epoch=optional("epoch/epoch.json"),
+        change_map=change_map if change_map.is_file() else None,
+        epoch_stable=stable if stable.is_file() else None,
     )
 
 
@@ -1150,6 +1155,10 @@ def build_report(
     days: list | None = None,
     imports: dict | None = None,
     fbr_overrides: list | None = None,
+    change: dict | None = None,
+    epoch: dict | None = None,
+    change_map: str | Path | None = None,
+    epoch_stable: str | Path | None = None,
 ) -> str:
     """The page as a string. ``site``: the config's site section; ``days``: the config's days (dates,
     scan ids); ``registration``: loaded icp/graph/global/fbr JSONs (any may be missing); ``camera``:
@@ -1165,8 +1174,13 @@ def build_report(
         calibration_section(metrics, camera),
         colour_section(metrics, colour),
         evaluation_section(evaluation if evaluation is not None else metrics.get("evaluation"), topview),
-        runtime_section(benchmarks or {}),
     ]
+    if change or epoch:  # only a later campaign has the section (others would only say they have none)
+        from scanflow.report_change import change_section
+
+        sections.append(change_section(change, epoch, _read_png(change_map), _read_png(epoch_stable),
+                                       evaluation if evaluation is not None else metrics.get("evaluation")))  # fmt: skip
+    sections.append(runtime_section(benchmarks or {}))
     titles = [
         ("scans", "Scans"),
         ("floorplan", "Floor plan"),
@@ -1174,6 +1188,7 @@ def build_report(
         ("calibration", "Camera calibration"),
         ("colouring", "Colouring"),
         ("evaluation", "Ground-truth errors"),
+    ] + ([("change", "Change")] if change or epoch else []) + [
         ("runtime", "Run time"),
     ]
     nav = "<nav>" + " ".join(f'<a href="#{i}">{esc(t)}</a>' for i, t in titles) + "</nav>"

@@ -28,8 +28,8 @@ from scanflow.stage import main
 log = logging.getLogger("scanflow.change")
 
 EXTRA_DIMS = [  # name, type, description (LAS extra bytes: 32 characters at most)
-    ("distance_m", "f8", "M3C2 distance later - earlier"),
-    ("lod_m", "f8", "level of detection (confidence)"),
+    ("distance_m", "f4", "M3C2 distance later - earlier"),
+    ("lod_m", "f4", "level of detection (confidence)"),
     ("significant", "u1", "1: |distance| > lod, gone, new"),
     ("kind", "u1", "0 cmp 1 gone 2 new 3 not comp."),
     ("normal_x", "f4", "M3C2 normal x"),
@@ -109,15 +109,15 @@ def write_laz(path: str, result: change.Result) -> None:
     header.offsets = np.floor(result.xyz.min(axis=0)) if len(result) else np.zeros(3)
     las = laspy.LasData(header)
     las.x, las.y, las.z = result.xyz[:, 0], result.xyz[:, 1], result.xyz[:, 2]
-    las.distance_m = result.distance_m
-    las.lod_m = result.lod_m
+    las.distance_m = result.distance_m.astype(np.float32)
+    las.lod_m = result.lod_m.astype(np.float32)
     las.significant = result.significant
     las.kind = result.kind
     for k, axis in enumerate("xyz"):
         las[f"normal_{axis}"] = result.normal[:, k].astype(np.float32)
     las.registration_sigma_m = result.registration_sigma_m.astype(np.float32)
-    with atomic_path(path) as tmp:
-        las.write(str(tmp), do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a path ending .part would be written uncompressed
+        las.write(f, do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -96,6 +96,15 @@ def export_section(summary: str) -> dict:
     return {"points": int(data["points"]), "scans": int(data["scans"]), "images": int(data["images"])}
 
 
+def change_section(report: str) -> dict:
+    """CONTRACT.md: {earlier, core_points, significant_fraction, epoch_registration_rms_m}, and the level of
+    detection, the kinds of core points and the registration sigma the change stage used."""
+    data = read_json(report)
+    keys = ("earlier", "core_points", "significant_fraction", "epoch_registration_rms_m", "kinds", "lod_m",
+            "registration_sigma_m")  # fmt: skip
+    return {k: data.get(k) for k in keys}
+
+
 def summarise(
     out_metrics: str,
     import_summaries: list[str] | None = None,
@@ -112,6 +121,7 @@ def summarise(
     fbr: str | None = None,
     tracking: str | None = None,
     export: str | None = None,
+    change: str | None = None,
 ) -> None:
     metrics = {}
     if import_summaries:
@@ -126,6 +136,8 @@ def summarise(
         metrics["colour"] = colour_section(colour_summaries)
     if export:
         metrics["export"] = export_section(export)
+    if change:
+        metrics["change"] = change_section(change)
     if evaluation:
         metrics["evaluation"] = read_json(evaluation)
     logging.getLogger("scanflow.summary").info("metrics sections: %s", ", ".join(metrics) or "none")
@@ -148,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fbr", help="results/<site>/registration/fbr.json")
     p.add_argument("--tracking", help="results/<site>/tracking/calibration.json")
     p.add_argument("--export", help="results/<site>/export/export.json")
+    p.add_argument("--change", help="results/<site>/change/change.json")
     p.add_argument("--out-metrics", required=True, help="results/<site>/report/metrics.json")
     return p
 
@@ -175,6 +188,7 @@ def _from_snakemake(smk) -> dict:
         fbr=i.get("fbr"),
         tracking=i.get("tracking"),
         export=i.get("export"),
+        change=i.get("change"),
     )
 
 

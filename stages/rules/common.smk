@@ -196,6 +196,8 @@ def summary_inputs(wildcards):
     if HAS_TRACKING:
         files["tracking"] = f"{RESULTS}/tracking/calibration.json"
     files["export"] = f"{RESULTS}/export/export.json"
+    if EARLIER:
+        files["change"] = f"{RESULTS}/change/change.json"
     return files
 
 
@@ -420,6 +422,14 @@ if EARLIER:
         EARLIER_FILES["earlier_panoramas"] = [
             f"{EARLIER_RESULTS}/panoramas/{s}" for s in EARLIER_SCAN_IDS
         ]
+
+
+# The report's pictures of a later campaign (none for other sites).
+CHANGE_FIGURES = (
+    [f"{RESULTS}/epoch/stable.png", f"{RESULTS}/change/change_map.png"]
+    if EARLIER
+    else []
+)
 
 
 def epoch_inputs(wildcards):

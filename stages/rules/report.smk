@@ -3,6 +3,7 @@ rule report:
         unpack(summary_inputs),
         metrics=f"{RESULTS}/report/metrics.json",
         floorplan=f"{RESULTS}/report/floorplan.png",
+        change_figures=CHANGE_FIGURES,
     output:
         html=f"{RESULTS}/report/index.html",
     log:
