@@ -7,6 +7,9 @@ data/ holds:
                      frames with poses, plus the photos)
   matrices/, frames/ T_site_scan per scan as text and as 3DTK .frames/.pose
   report/            index.html, floorplan.png/.svg, metrics.json, export.json
+  change/            a later campaign's comparison with the earlier one it names: change.json,
+                     change.laz (core points with distance, level of detection, significance),
+                     change_map.png, and the epoch registration (epoch.json, stable.png)
   config/<site>.yaml the site config the run used
   metadata/          ADS laser-scanning metadata (ads.json, ads.txt)
   viewer/            the static web viewer (a seeded subset of the merged model)
@@ -110,7 +113,7 @@ def viewer_points(laz: str, max_points: int, seed: int):
 
 def deposit(raw: list[str], raw_names: list[str], raw_root: str, model: list[str], matrices: str, frames: str,
             report: list[str], summaries: list[str], poses: str, config: dict, config_file: str, params: dict,
-            results: str, workflow_dir: str, out_bag: str) -> None:  # fmt: skip
+            results: str, workflow_dir: str, out_bag: str, change: list[str] | None = None) -> None:  # fmt: skip
     site = config["site"]
     metrics = read_json(next(p for p in report if p.endswith("metrics.json")))
     export_summary = read_json(next(p for p in report if p.endswith("export.json")))
@@ -118,6 +121,7 @@ def deposit(raw: list[str], raw_names: list[str], raw_root: str, model: list[str
     entries += [(path, f"model/{Path(path).name}") for path in model]
     entries += [(matrices, "matrices"), (frames, "frames"), (config_file, f"config/{Path(config_file).name}")]
     entries += [(path, f"report/{Path(path).name}") for path in report]
+    entries += [(path, f"change/{Path(path).name}") for path in change or []]
     code = workflow_entries(Path(workflow_dir))
     entries += code
     method = registration_method(config, metrics)
@@ -138,7 +142,7 @@ def deposit(raw: list[str], raw_names: list[str], raw_root: str, model: list[str
     entries.append((str(viewer_dir), "viewer"))
 
     # the provenance of every job upstream of what the deposit holds
-    made = [p for p in raw if _recorded(p)] + model + [matrices, frames] + report
+    made = [p for p in raw if _recorded(p)] + model + [matrices, frames] + report + list(change or [])
     jobs = provenance.job_records(made)
     # this job too: it has no Snakemake record while it runs; its result is the bag, its time is the bag's date
     jobs.append({
@@ -206,6 +210,7 @@ def _from_snakemake(smk) -> dict:
         matrices=i.matrices, frames=i.frames, report=list(i.report), summaries=list(i.summaries), poses=i.poses,
         config=smk.config, config_file=smk.params.config_file, params=dict(smk.params.params),
         results=smk.params.results, workflow_dir=smk.params.workflow_dir, out_bag=smk.output.bag,
+        change=list(i.change),
     )
 
 

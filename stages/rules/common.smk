@@ -432,6 +432,18 @@ CHANGE_FIGURES = (
 )
 
 
+# What the deposit holds of a later campaign's comparison (deposit's data/change/).
+CHANGE_DEPOSIT = (
+    [
+        f"{RESULTS}/change/{name}"
+        for name in ("change.json", "change.laz", "change_map.png")
+    ]
+    + [f"{RESULTS}/epoch/{name}" for name in ("epoch.json", "stable.png")]
+    if EARLIER
+    else []
+)
+
+
 def epoch_inputs(wildcards):
     files = dict(EARLIER_FILES)
     files.pop("earlier_covariance")

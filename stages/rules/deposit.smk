@@ -17,6 +17,7 @@ rule deposit:
         ],
         summaries=expand(f"{RESULTS}/import/{{scan}}.json", scan=SCAN_IDS),
         poses=pose_file(EXPORT_SOURCE),
+        change=CHANGE_DEPOSIT,
     output:
         bag=directory(f"{RESULTS}/deposit"),
     log:
