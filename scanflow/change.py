@@ -286,6 +286,42 @@ def _normals_towards(cloud: np.ndarray, at: np.ndarray, origins: np.ndarray, rad
     return out
 
 
+EXTRA_DIMS = [  # name, type, description (LAS extra bytes: 32 characters at most)
+    ("distance_m", "f4", "M3C2 distance later - earlier"),
+    ("lod_m", "f4", "level of detection (confidence)"),
+    ("significant", "u1", "1: |distance| > lod, gone, new"),
+    ("kind", "u1", "0 cmp 1 gone 2 new 3 not comp."),
+    ("normal_x", "f4", "M3C2 normal x"),
+    ("normal_y", "f4", "M3C2 normal y"),
+    ("normal_z", "f4", "M3C2 normal z"),
+    ("registration_sigma_m", "f4", "registration 1-sigma on normal"),
+]
+
+
+def write_laz(path: str, result: Result) -> None:
+    """The core points as LAZ (LAS 1.4, point format 6, 0.1 mm) with the change as extra dimensions."""
+    import laspy
+
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.add_extra_dims([laspy.ExtraBytesParams(n, t, description=d) for n, t, d in EXTRA_DIMS])
+    header.scales = np.array([1e-4, 1e-4, 1e-4])
+    header.offsets = np.floor(result.xyz.min(axis=0)) if len(result) else np.zeros(3)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = result.xyz[:, 0], result.xyz[:, 1], result.xyz[:, 2]
+    las.distance_m = result.distance_m.astype(np.float32)
+    las.lod_m = result.lod_m.astype(np.float32)
+    las.significant = result.significant
+    las.kind = result.kind
+    for k, axis in enumerate("xyz"):
+        las[f"normal_{axis}"] = result.normal[:, k].astype(np.float32)
+    las.registration_sigma_m = result.registration_sigma_m.astype(np.float32)
+    from scanflow.files import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a path ending .part would be written uncompressed
+        las.write(f, do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
+
+
+
 def read_change_laz(path: str) -> dict:
     """change.laz back as arrays: xyz, distance_m, lod_m, significant, kind."""
     import laspy

@@ -21,23 +21,11 @@ import numpy as np
 from scanflow import change, se3
 from scanflow.change_map import draw_change_map
 from scanflow.errors import ScanflowError
-from scanflow.files import atomic_path, read_json, read_poses, write_json
+from scanflow.files import read_json, read_poses, write_json
 from scanflow.scanfile import read_scan
 from scanflow.stage import main
 
 log = logging.getLogger("scanflow.change")
-
-EXTRA_DIMS = [  # name, type, description (LAS extra bytes: 32 characters at most)
-    ("distance_m", "f4", "M3C2 distance later - earlier"),
-    ("lod_m", "f4", "level of detection (confidence)"),
-    ("significant", "u1", "1: |distance| > lod, gone, new"),
-    ("kind", "u1", "0 cmp 1 gone 2 new 3 not comp."),
-    ("normal_x", "f4", "M3C2 normal x"),
-    ("normal_y", "f4", "M3C2 normal y"),
-    ("normal_z", "f4", "M3C2 normal z"),
-    ("registration_sigma_m", "f4", "registration 1-sigma on normal"),
-]
-
 
 def read_epoch(site: str, poses: str, covariance: str, scans: list[str], scan_ids: list[str],
                T: np.ndarray | None = None) -> change.Epoch:  # fmt: skip
@@ -82,7 +70,7 @@ def detect_change(site: str, earlier: str, epoch_report: str, scans: list[str], 
     log.info("%d core points: %.2f %% significant (%s); level of detection median %.2f mm", len(result),
              100 * summary["significant_fraction"], ", ".join(f"{v} {k}" for k, v in summary["kinds"].items()),
              1000 * (summary["lod_m"]["median"] or float("nan")))  # fmt: skip
-    write_laz(out_laz, result)
+    change.write_laz(out_laz, result)
     positions = np.array([P[:2, 3] for P in later.poses.values()])
     walls = draw_change_map(out_map, result.xyz, result.normal, result.distance_m, result.lod_m, result.significant,
                             result.kind, limit_m=params["colour_limit_m"], scan_positions=positions,
@@ -97,27 +85,6 @@ def detect_change(site: str, earlier: str, epoch_report: str, scans: list[str], 
         "frame": f"{earlier}'s site frame",
         "params": params,
     })  # fmt: skip
-
-
-def write_laz(path: str, result: change.Result) -> None:
-    """The core points as LAZ (LAS 1.4, point format 6, 0.1 mm) with the change as extra dimensions."""
-    import laspy
-
-    header = laspy.LasHeader(point_format=6, version="1.4")
-    header.add_extra_dims([laspy.ExtraBytesParams(n, t, description=d) for n, t, d in EXTRA_DIMS])
-    header.scales = np.array([1e-4, 1e-4, 1e-4])
-    header.offsets = np.floor(result.xyz.min(axis=0)) if len(result) else np.zeros(3)
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = result.xyz[:, 0], result.xyz[:, 1], result.xyz[:, 2]
-    las.distance_m = result.distance_m.astype(np.float32)
-    las.lod_m = result.lod_m.astype(np.float32)
-    las.significant = result.significant
-    las.kind = result.kind
-    for k, axis in enumerate("xyz"):
-        las[f"normal_{axis}"] = result.normal[:, k].astype(np.float32)
-    las.registration_sigma_m = result.registration_sigma_m.astype(np.float32)
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a path ending .part would be written uncompressed
-        las.write(f, do_compress=True, laz_backend=laspy.LazBackend.Lazrs)
 
 
 def build_parser() -> argparse.ArgumentParser:
