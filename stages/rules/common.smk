@@ -403,9 +403,12 @@ def final_targets():
 EARLIER = config.get("earlier") if REGISTER else None
 if EARLIER:
     from scanflow.epoch import earlier_scan_ids
+    from scanflow.errors import ScanflowError
 
     try:
-        EARLIER_SCAN_IDS = earlier_scan_ids("results", EARLIER)
+        EARLIER_SCAN_IDS = earlier_scan_ids(
+            "results", EARLIER, f"{workflow.basedir}/config/sites"
+        )
     except ScanflowError as e:
         sys.exit(f"scanflow: {CONFIG_FILE}: {e.one_line()}")
     EARLIER_RESULTS = f"results/{EARLIER}"
