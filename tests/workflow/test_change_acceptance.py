@@ -81,8 +81,12 @@ def test_demo_later_end_to_end_and_reruns_only_when_an_epoch_changes(beside_demo
 
     again = snakemake(work, LATER, target, "--dry-run")
     assert again.returncode == 0 and "Nothing to be done" in again.stdout + again.stderr
-    # The earlier campaign's poses change: the epoch and the change stages rerun, no stage of this campaign's own.
-    (work / "results" / "demo" / "poses" / "global.json").touch()
+    # The earlier campaign's poses change (rerun there, say): the epoch and the change stages rerun, no stage
+    # of this campaign's own. (A touch alone reruns nothing: the profile has Snakemake compare checksums.)
+    poses_file = work / "results" / "demo" / "poses" / "global.json"
+    poses = json.loads(poses_file.read_text())
+    poses[list(poses)[-1]][0][3] += 1e-4
+    poses_file.write_text(json.dumps(poses))
     dry = snakemake(work, LATER, target, "--dry-run", "--quiet", "rules")
     text = dry.stdout + dry.stderr
     assert dry.returncode == 0, text
