@@ -98,3 +98,38 @@ def test_an_earlier_campaign_that_does_not_exist_or_has_no_poses_is_named(tmp_pa
         epoch.earlier_scan_ids(str(tmp_path / "results"), "half", str(tmp_path / "sites"))
     (tmp_path / "results" / "half" / "poses" / "global.json").write_text('{"a": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}')
     assert epoch.earlier_scan_ids(str(tmp_path / "results"), "half", str(tmp_path / "sites")) == ["a"]
+
+
+def test_the_stage_fails_in_one_line_and_writes_nothing_when_the_campaigns_do_not_overlap(tmp_path):
+    """stages/epoch.py from the command line: a later campaign 50 m away from the earlier one."""
+    import json
+    import subprocess
+
+    from scanflow.scan import Scan
+    from scanflow.scanfile import write_scan
+
+    earlier, later = campaigns(np.random.default_rng(9))
+    files = {}
+    for tag, c, shift in (("before", earlier, 0.0), ("after", later, 50.0)):
+        poses = {s: (se3.from_axis_angle([0, 0, 1], 0.0, (shift, 0, 0)) @ T).tolist() for s, T in c.poses.items()}
+        (tmp_path / f"{tag}.json").write_text(json.dumps(poses))
+        files[tag] = []
+        for s, xyz in c.clouds.items():
+            write_scan(tmp_path / f"{tag}-{s}.ply", Scan(xyz=xyz))
+            files[tag].append(str(tmp_path / f"{tag}-{s}.ply"))
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps({k: v for k, v in PARAMS.items() if k != "jackknife_iterations"}))
+    report, picture = tmp_path / "out" / "epoch.json", tmp_path / "out" / "stable.png"
+    proc = subprocess.run(
+        [sys.executable, str(Path(__file__).parents[2] / "stages" / "epoch.py"), "--site", "after", "--earlier", "before",
+         "--scans", *files["after"], "--scan-ids", *later.clouds, "--poses", str(tmp_path / "after.json"),
+         "--earlier-scans", *files["before"], "--earlier-scan-ids", *earlier.clouds,
+         "--earlier-poses", str(tmp_path / "before.json"), "--params", str(params),
+         "--out-report", str(report), "--out-picture", str(picture)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    errors = [ln for ln in proc.stderr.splitlines() if " ERROR " in ln]
+    assert len(errors) == 1 and "after shares no overlap with the earlier campaign 'before'" in errors[0], proc.stderr
+    out = tmp_path / "out"
+    assert not out.exists() or not any(out.iterdir())  # nothing half-written
