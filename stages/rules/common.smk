@@ -398,8 +398,8 @@ def final_targets():
 
 
 # Monitoring: a later campaign names an earlier one (`earlier`), whose results are read, never
-# recomputed (its files are inputs no rule of this run makes: Snakemake reruns the epoch and change
-# stages when they are newer). A campaign that does not exist or has no global poses stops the run here.
+# recomputed (its files are inputs that nothing in this run makes; the epoch and change stages rerun
+# when their content changes). A campaign that does not exist or has no global poses stops the run here.
 EARLIER = config.get("earlier") if REGISTER else None
 if EARLIER:
     from scanflow.epoch import earlier_scan_ids
