@@ -95,7 +95,31 @@ def validate_site(config, path: str | Path) -> dict:
     _check_sources(config, path)
     _check_container_image(config, path)
     _check_stop_after(config, path)
+    _resolve_earlier(config, path)
     return config
+
+
+def _resolve_earlier(config: dict, path: Path) -> None:
+    """``earlier`` names the earlier campaign by its site id or by its site file (relative to this one's
+    folder); a site file is read for its id, which names results/<id>/ (read, never recomputed)."""
+    value = config.get("earlier")
+    if value is None:
+        return
+    if value.endswith((".yaml", ".yml")):
+        file = Path(value) if Path(value).is_absolute() else path.parent / value
+        try:
+            other = yaml.safe_load(file.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(path, "earlier", f"the earlier campaign's site file {file} was not found") from None
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as e:
+            raise ConfigError(path, "earlier", f"cannot read the earlier campaign's site file {file}: {e}") from None
+        site_id = other.get("site", {}).get("id") if isinstance(other, dict) and isinstance(other.get("site"), dict) else None
+        if not isinstance(site_id, str):
+            raise ConfigError(path, "earlier", f"the earlier campaign's site file {file} has no site.id")
+        _check_id(site_id, file, "site.id")
+        config["earlier"] = site_id
+    if config["earlier"] == config["site"]["id"]:
+        raise ConfigError(path, "earlier", f"names this campaign itself ({config['site']['id']!r}): give an earlier one")
 
 
 # Which calibration drivers read what (drivers/camera_calib.py, drivers/pjlab_calib.py; docs/formats.md).

@@ -180,3 +180,33 @@ def test_a_site_without_scans_must_say_where_it_stops(tmp_path):
     msg = error_of(write_variant(tmp_path, lambda c: c.update(stop_after="intrinsics")))
     assert msg.endswith("stop_after: `intrinsics` needs camera.intrinsic_photos (the chessboard photos)")
     assert site_config.load_site(write_variant(tmp_path, lambda c: c.update(stop_after="import")))["stop_after"] == "import"
+
+
+def _later(tmp_path: Path, earlier) -> Path:
+    cfg = yaml.safe_load((REPO / "config" / "sites" / "demo-later.yaml").read_text())
+    cfg["earlier"] = earlier
+    path = tmp_path / "demo-later.yaml"
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False))
+    return path
+
+
+def test_earlier_campaign_by_id_or_by_site_file(tmp_path):
+    assert site_config.load_site(_later(tmp_path, "demo"))["earlier"] == "demo"
+    other = tmp_path / "sites" / "villa-2026.yaml"
+    other.parent.mkdir()
+    other.write_text("site: {id: villa-2026, name: Villa}\n")
+    assert site_config.load_site(_later(tmp_path, "sites/villa-2026.yaml"))["earlier"] == "villa-2026"
+    assert site_config.load_site(_later(tmp_path, str(other)))["earlier"] == "villa-2026"
+
+
+@pytest.mark.parametrize("earlier, text", [
+    ("gone/old.yaml", "the earlier campaign's site file .*gone/old.yaml was not found"),
+    ("demo-later", "names this campaign itself"),
+    ("no such id!", "earlier"),
+])  # fmt: skip
+def test_bad_earlier_campaign_is_named(tmp_path, earlier, text):
+    with pytest.raises(ConfigError, match=text):
+        site_config.load_site(_later(tmp_path, earlier))
+    (tmp_path / "bad.yaml").write_text("site: [1, 2]\n")
+    with pytest.raises(ConfigError, match="has no site.id"):
+        site_config.load_site(_later(tmp_path, "bad.yaml"))

@@ -34,9 +34,12 @@ properties:
       camera calibrated from the chessboard photos: a camera-only site with no scans), `registration`
       (the global poses). Without it the run goes to the archive deposit; a site with no scans must set it.
   earlier:
-    $ref: "#/$defs/id"
+    anyOf:
+      - $ref: "#/$defs/id"
+      - {type: string, pattern: "\\.ya?ml$", minLength: 6, maxLength: 4096}
     description: >
-      The site id of an earlier campaign of the same site (config/sites/<earlier>.yaml): this campaign is a
+      The site id of an earlier campaign of the same site (config/sites/<earlier>.yaml), or its site file
+      (a path ending .yaml, relative to this file's folder; its site.id names its results): this campaign is a
       later epoch, compared with it (monitoring: stages.epoch registers it onto the earlier, stages.change
       finds what changed). The earlier campaign's results (results/<earlier>/: its global poses, imported
       scans and panoramas) are read, never recomputed: run it first. The simulated `demo-later` names `demo`.
