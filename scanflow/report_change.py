@@ -70,7 +70,7 @@ def change_section(change: dict | None, epoch: dict | None, map_png: bytes | Non
         parts.append(image(map_png, "Change map: top view and each wall unrolled", "wide"))
     walls = change.get("walls") or []
     if walls:
-        rows = [[w["index"], fmt(w["azimuth_deg"], 0), fmt(w["offset_m"], 2), fmt(w["points"]), pct(w["significant_fraction"])]
+        rows = [[w["index"], f"{round(w['azimuth_deg']) % 360}", fmt(w["offset_m"], 2), fmt(w["points"]), pct(w["significant_fraction"])]
                 for w in walls]  # fmt: skip
         parts.append(table(["wall", "faces (azimuth, deg)", "plane offset (m)", "core points", "significant"], rows, "numbers"))
     truth = (evaluation or {}).get("change")
