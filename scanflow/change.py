@@ -93,17 +93,13 @@ def _q(values: np.ndarray, q: float):
 
 
 def thin(xyz: np.ndarray, spacing: float) -> np.ndarray:
-    """Indices of one real point (the first, in order) per cube of edge ``spacing``; all for 0."""
+    """Indices of one real point (the first, in order) per cube of edge ``spacing`` (cubes from the cloud's
+    lowest corner); all for 0."""
+    from scanflow.pairgraph import first_per_voxel
+
     if spacing <= 0 or len(xyz) == 0:
         return np.arange(len(xyz))
-    keys = np.floor((xyz - xyz.min(axis=0)) / spacing).astype(np.int64)
-    span = keys.max(axis=0) + 1
-    if np.prod(span.astype(float)) < 2**62:
-        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-        _, first = np.unique(flat, return_index=True)
-    else:
-        _, first = np.unique(keys, axis=0, return_index=True)
-    return np.sort(first)
+    return first_per_voxel(np.floor((xyz - xyz.min(axis=0)) / spacing).astype(np.int64))
 
 
 def merged(epoch: Epoch, spacing: float) -> tuple[np.ndarray, np.ndarray]:
@@ -125,9 +121,7 @@ def normal_sigma(points: np.ndarray, normals: np.ndarray, T: np.ndarray, C: np.n
     """The standard deviation along each normal of where a point lands, when the pose T (frame f -> the
     points' frame) is perturbed on the right by a 6-vector of covariance C (rotation, translation in f):
     p = T Exp(xi) q  gives  dn = (q x m) . omega + m . v  with q = inv(T) p and m = R^T n."""
-    q = se3.transform_points(se3.inverse(T), points)
-    m = normals @ T[:3, :3]
-    J = np.hstack([np.cross(q, m), m])
+    J = se3.plane_jacobian(se3.transform_points(se3.inverse(T), points), normals, T[:3, :3])
     return np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", J, np.asarray(C, float), J), 0.0))
 
 

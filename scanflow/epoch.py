@@ -10,9 +10,11 @@ T_earlier_site (later site frame -> earlier site frame). It is found in two step
    the campaigns (a lost plaster patch, a bulge, a scaffold) does not pull the alignment. The same ICP
    without the kernel is run beside it for comparison.
 
-The transform's covariance is the point-to-plane Gauss-Newton system's inverse at the solution, scaled
-by the weighted residual variance: a perturbation on the right of T_earlier_site (in the later site
-frame), order rotation (rad) then translation (m), as the pose covariances of CONTRACT.md.
+The transform's covariance comes from a jackknife over the later scans (each left out in turn); the formal
+one, the point-to-plane normal equations' inverse scaled by the weighted residual variance, is reported
+beside it (it takes every point as independent and is far too small). Both are a perturbation on the right
+of T_earlier_site (in the later site frame), order rotation (rad) then translation (m), as the pose
+covariances of CONTRACT.md.
 """
 
 from __future__ import annotations
@@ -72,9 +74,11 @@ def icp(source, target, T_init: np.ndarray, stages: list[IcpStage], robust: bool
             source, target, stage.max_correspondence_m, T, estimation,
             reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9, max_iteration=stage.iterations),
         )  # fmt: skip
-        T = np.asarray(result.transformation).copy()
+        # Open3D's ICP differs run to run in the last bits: snapped (and its figures rounded) so that two
+        # runs write the same bytes.
+        T = se3.snap(result.transformation)
         history.append({"max_correspondence_m": stage.max_correspondence_m, "tukey_m": stage.tukey_m if robust else None,
-                        "fitness": float(result.fitness), "inlier_rmse_m": float(result.inlier_rmse)})  # fmt: skip
+                        "fitness": round(float(result.fitness), 12), "inlier_rmse_m": round(float(result.inlier_rmse), 12)})  # fmt: skip
     return T, history
 
 
@@ -112,8 +116,7 @@ def covariance(source, T: np.ndarray, r: np.ndarray, n: np.ndarray, w: np.ndarra
     use = w > 0
     if np.count_nonzero(use) < 6:
         raise ScanflowError(None, "epoch", "fewer than 6 point pairs carry weight: the covariance is undefined")
-    m = n[use] @ T[:3, :3]  # R^T n per row: the normal in the source frame
-    J = np.hstack([np.cross(q[use], m), m])
+    J = se3.plane_jacobian(q[use], n[use], T[:3, :3])
     ww = w[use]
     H = (J * ww[:, None]).T @ J
     sigma2 = float(np.sum(ww * r[use] ** 2) / max(np.sum(ww) - 6, 1.0))
@@ -140,10 +143,6 @@ class Campaign:
     panorama: object = None
 
 
-def earlier_poses_file(results: str, earlier: str) -> str:
-    return f"{results}/{earlier}/poses/global.json"
-
-
 def earlier_scan_ids(results: str, earlier: str, config_dir: str = "config/sites") -> list[str]:
     """The earlier campaign's registered scans (the keys of its global poses, campaign order); a campaign
     that does not exist, or has no global poses, is named in one line."""
@@ -151,7 +150,7 @@ def earlier_scan_ids(results: str, earlier: str, config_dir: str = "config/sites
 
     from scanflow.files import read_json
 
-    poses = Path(earlier_poses_file(results, earlier))
+    poses = Path(results, earlier, "poses", "global.json")
     if not poses.exists():
         if not Path(results, earlier).exists() and not Path(config_dir, f"{earlier}.yaml").exists():
             raise ScanflowError(None, "earlier", f"the earlier campaign {earlier!r} does not exist "
@@ -163,6 +162,25 @@ def earlier_scan_ids(results: str, earlier: str, config_dir: str = "config/sites
         raise ScanflowError(poses, None, f"the earlier campaign {earlier!r} has no global poses (empty or not "
                             "{scan id: 4x4})")  # fmt: skip
     return list(data)
+
+
+def read_campaign(site: str, poses_file: str, scans: list[str], scan_ids: list[str]) -> tuple[dict, dict]:
+    """One campaign's registered scans, in campaign order: scan id -> points (scanner frame) and scan id ->
+    global pose, for the scans with a global pose. A pose naming a scan with no file is an error."""
+    from scanflow.files import read_poses
+    from scanflow.scanfile import read_scan
+
+    if len(scans) != len(scan_ids):
+        raise ScanflowError(None, f"{site} scans", f"{len(scan_ids)} scan ids for {len(scans)} scan files")
+    poses = read_poses(poses_file)
+    if not poses:
+        raise ScanflowError(poses_file, None, f"campaign {site!r} has no global poses")
+    path = dict(zip(scan_ids, scans))
+    missing = [s for s in poses if s not in path]
+    if missing:
+        raise ScanflowError(poses_file, missing[0], f"a pose of campaign {site!r} names a scan with no imported file")
+    clouds = {s: read_scan(path[s]).validated(path[s]).xyz for s in scan_ids if s in poses}
+    return clouds, {s: poses[s] for s in clouds}
 
 
 def coarse_by_fbr(earlier: Campaign, later: Campaign, params: dict, later_scans: int) -> tuple[np.ndarray, dict]:
@@ -249,9 +267,9 @@ def register(earlier: Campaign, later: Campaign, params: dict, fbr_params: dict 
         "overlap_fraction": overlap,
         "stable_fraction": float(np.mean(stable[found])) if found.any() else 0.0,
         "downweighted_fraction": float(np.mean(~stable[found])) if found.any() else 0.0,
-        "covariance": se3_rows(jack if jack is not None else formal),
+        "covariance": se3.to_rows(jack if jack is not None else formal),
         "covariance_source": "jackknife over the later scans" if jack is not None else "formal (independent points)",
-        "formal_covariance": se3_rows(formal),
+        "formal_covariance": se3.to_rows(formal),
         "without_robust_weights": {"T_earlier_site": se3.to_rows(T_plain), "icp": history_plain,
                                    "difference": {"trans_m": d_t, "rot_deg": d_r}},  # fmt: skip
         "params": params,
@@ -263,10 +281,6 @@ def register(earlier: Campaign, later: Campaign, params: dict, fbr_params: dict 
              report["seconds"])  # fmt: skip
     arrays = {"xyz": se3.transform_points(T, np.asarray(source.points)), "residual_m": r, "weight": w}
     return report, arrays
-
-
-def se3_rows(C: np.ndarray) -> list[list[float]]:
-    return [[float(v) for v in row] for row in np.asarray(C)]
 
 
 def jackknife(later: Campaign, target, T: np.ndarray, params: dict, last: IcpStage) -> np.ndarray:

@@ -375,7 +375,7 @@ class FreeSpace:
         xyz = np.asarray(xyz, dtype=float)
         self.step = np.radians(FREE_SPACE_BIN_DEG)
         self.shape = (int(np.ceil(np.pi / self.step)), int(np.ceil(2 * np.pi / self.step)))
-        bins, r = self._bins(xyz)
+        bins, r, _ = self._bins(xyz)
         nearest = np.full(self.shape[0] * self.shape[1], np.inf)
         np.minimum.at(nearest, bins, r)
         self.nearest = nearest
@@ -383,6 +383,7 @@ class FreeSpace:
         self.sample = xyz[::stride].copy()
 
     def _bins(self, xyz):
+        """Direction bins and ranges of the points beyond the minimum range, and which points those are."""
         r = np.linalg.norm(xyz, axis=1)
         keep = r > FREE_SPACE_MIN_RANGE_M
         xyz, r = xyz[keep], r[keep]
@@ -390,26 +391,28 @@ class FreeSpace:
         azimuth = np.arctan2(xyz[:, 1], xyz[:, 0])
         i = np.clip(((elevation + np.pi / 2) / self.step).astype(np.int64), 0, self.shape[0] - 1)
         j = np.clip(((azimuth + np.pi) / self.step).astype(np.int64), 0, self.shape[1] - 1)
-        return i * self.shape[1] + j, r
+        return i * self.shape[1] + j, r, keep
+
+    def _surface(self, points: np.ndarray):
+        """For the points beyond the minimum range (this scan's frame): which they are, their ranges, and
+        the nearest surface this scan measured in their directions (inf where it measured none)."""
+        bins, r, keep = self._bins(points)
+        return np.flatnonzero(keep), r, self.nearest[bins]
 
     def violation(self, T_this_other: np.ndarray, other_points: np.ndarray, tolerance_m: float) -> float:
         """Share of ``other_points`` (other frame) in directions this scan saw, that lie in its free space."""
-        bins, r = self._bins(se3.transform_points(T_this_other, other_points))
-        surface = self.nearest[bins]
+        _, r, surface = self._surface(se3.transform_points(T_this_other, other_points))
         seen = np.isfinite(surface)
         return float(np.count_nonzero(r[seen] < surface[seen] - tolerance_m) / max(np.count_nonzero(seen), 1))
 
     def seen_through(self, points: np.ndarray, tolerance_m: float) -> np.ndarray:
         """Per point (this scan's frame): does it lie in this scan's free space (nearer than the nearest
-        surface the scan measured in its direction, by more than the tolerance)? Points within the
-        minimum range are not judged (False)."""
+        surface the scan measured in its direction, by more than the tolerance)? Directions with no
+        return (outside the field of view) and points within the minimum range are not judged (False)."""
         points = np.asarray(points, dtype=float)
         out = np.zeros(len(points), bool)
-        r = np.linalg.norm(points, axis=1)
-        keep = np.flatnonzero(r > FREE_SPACE_MIN_RANGE_M)
-        bins, r_keep = self._bins(points[keep])
-        surface = self.nearest[bins]
-        out[keep] = np.isfinite(surface) & (r_keep < surface - tolerance_m)
+        keep, r, surface = self._surface(points)
+        out[keep] = np.isfinite(surface) & (r < surface - tolerance_m)
         return out
 
 

@@ -34,10 +34,14 @@ def close_pairs(poses: dict[str, np.ndarray], scan_ids: list[str], max_distance_
 
 def reduced(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
     """One point per occupied voxel (its first point in a deterministic order): cheap overlap tests."""
-    keys = np.floor(xyz / voxel_m).astype(np.int64)
-    if len(keys) == 0:
+    if len(xyz) == 0:
         return xyz[:0]
-    keys -= keys.min(axis=0)
+    return xyz[first_per_voxel(np.floor(xyz / voxel_m).astype(np.int64))]
+
+
+def first_per_voxel(keys: np.ndarray) -> np.ndarray:
+    """Sorted indices of the first row of each distinct integer voxel key (N, 3)."""
+    keys = keys - keys.min(axis=0)
     span = keys.max(axis=0) + 1
     if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
         # One int64 per voxel and a 1-D unique: the same first points as the row-wise unique (the set of
@@ -45,7 +49,7 @@ def reduced(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
         _, first = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2], return_index=True)
     else:  # a grid too large for one int64 key
         _, first = np.unique(keys, axis=0, return_index=True)
-    return xyz[np.sort(first)]
+    return np.sort(first)
 
 
 def overlap_fraction(a_xyz: np.ndarray, b_xyz: np.ndarray, T_a_b: np.ndarray, tolerance_m: float) -> float:

@@ -121,6 +121,14 @@ def skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
+def plane_jacobian(q: np.ndarray, normals: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Rows d(n . p) / d(xi) for p = T Exp(xi) q: how a point q (frame f) moves along a normal n (T's target
+    frame) when T, of rotation R, is perturbed on the right by xi = [omega, v] (rotation first, in f):
+    [q x m, m] with m = R^T n. (N, 3) q and normals -> (N, 6)."""
+    m = np.asarray(normals, dtype=float) @ np.asarray(R, dtype=float)
+    return np.hstack([np.cross(q, m), m])
+
+
 def so3_exp(phi: np.ndarray) -> np.ndarray:
     """Rotation matrices of rotation vectors (axis times angle, rad): (3,) -> (3, 3), (N, 3) -> (N, 3, 3)."""
     phi = np.asarray(phi, dtype=float)

@@ -21,8 +21,8 @@ import numpy as np
 from scanflow import change, se3
 from scanflow.change_map import draw_change_map
 from scanflow.errors import ScanflowError
-from scanflow.files import read_json, read_poses, write_json
-from scanflow.scanfile import read_scan
+from scanflow.epoch import read_campaign
+from scanflow.files import read_json, write_json
 from scanflow.stage import main
 
 log = logging.getLogger("scanflow.change")
@@ -30,26 +30,17 @@ log = logging.getLogger("scanflow.change")
 def read_epoch(site: str, poses: str, covariance: str, scans: list[str], scan_ids: list[str],
                T: np.ndarray | None = None) -> change.Epoch:  # fmt: skip
     """A campaign's registered scans, their poses moved by ``T`` (into the earlier site frame)."""
-    if len(scans) != len(scan_ids):
-        raise ScanflowError(None, f"{site} scans", f"{len(scan_ids)} scan ids for {len(scans)} scan files")
-    P = read_poses(poses)
+    clouds, P = read_campaign(site, poses, scans, scan_ids)
     C = read_json(covariance)
     if not isinstance(C, dict):
         raise ScanflowError(covariance, None, "expected {scan id: 6x6}")
-    clouds, placed, cov = {}, {}, {}
-    for path, s in zip(scans, scan_ids):
-        if s not in P:
-            continue
-        clouds[s] = read_scan(path).validated(path).xyz
-        placed[s] = P[s] if T is None else T @ P[s]
-        if s in C:
-            M = np.asarray(C[s], dtype=float)
-            if M.shape != (6, 6) or not np.all(np.isfinite(M)):
-                raise ScanflowError(covariance, s, f"expected a finite 6x6 matrix, got shape {M.shape}")
-            cov[s] = M
-    if not clouds:
-        raise ScanflowError(poses, None, f"none of campaign {site!r}'s scans has a global pose")
-    return change.Epoch(clouds, placed, cov)
+    cov = {}
+    for s in (s for s in clouds if s in C):
+        M = np.asarray(C[s], dtype=float)
+        if M.shape != (6, 6) or not np.all(np.isfinite(M)):
+            raise ScanflowError(covariance, s, f"expected a finite 6x6 matrix, got shape {M.shape}")
+        cov[s] = M
+    return change.Epoch(clouds, {s: P[s] if T is None else T @ P[s] for s in clouds}, cov)
 
 
 def detect_change(site: str, earlier: str, epoch_report: str, scans: list[str], scan_ids: list[str], poses: str,

@@ -17,9 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from scanflow import epoch, fbr
-from scanflow.errors import ScanflowError
-from scanflow.files import atomic_path, read_json, read_poses, write_json
-from scanflow.scanfile import read_scan
+from scanflow.files import atomic_path, read_json, write_json
 from scanflow.stage import main
 
 log = logging.getLogger("scanflow.epoch")
@@ -27,29 +25,15 @@ log = logging.getLogger("scanflow.epoch")
 
 def campaign(site: str, poses_file: str, scans: list[str], scan_ids: list[str], panoramas: list[str] | None,
              projection: str) -> epoch.Campaign:  # fmt: skip
-    """One campaign's registered scans: those with a global pose, in campaign order."""
-    if len(scans) != len(scan_ids):
-        raise ScanflowError(None, f"{site} scans", f"{len(scan_ids)} scan ids for {len(scans)} scan files")
-    poses = read_poses(poses_file)
-    if not poses:
-        raise ScanflowError(poses_file, None, f"campaign {site!r} has no global poses")
-    path = dict(zip(scan_ids, scans))
+    """One campaign's registered scans (those with a global pose, in campaign order) and their panoramas."""
+    clouds, poses = epoch.read_campaign(site, poses_file, scans, scan_ids)
     pano = dict(zip(scan_ids, panoramas)) if panoramas else {}
-    clouds = {}
-    for s in scan_ids:
-        if s in poses:
-            clouds[s] = read_scan(path[s]).validated(path[s]).xyz
-    missing = [s for s in poses if s not in path]
-    if missing:
-        raise ScanflowError(poses_file, missing[0], f"a pose of campaign {site!r} names a scan with no imported file")
-    if not clouds:
-        raise ScanflowError(poses_file, None, f"none of campaign {site!r}'s scans has a global pose")
 
-    def panorama(scan_id: str):
-        scan = read_scan(path[scan_id])
-        return fbr.load_panorama(Path(pano[scan_id]) / f"{projection}.npz", len(scan)), scan.xyz
+    def panorama(scan_id: str):  # the points are read already: the panorama's index refers to them
+        xyz = clouds[scan_id]
+        return fbr.load_panorama(Path(pano[scan_id]) / f"{projection}.npz", len(xyz)), xyz
 
-    return epoch.Campaign(site, clouds, {s: poses[s] for s in clouds}, panorama if pano else None)
+    return epoch.Campaign(site, clouds, poses, panorama if pano else None)
 
 
 def register_epoch(site: str, earlier: str, scans: list[str], scan_ids: list[str], poses: str,

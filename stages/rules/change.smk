@@ -8,7 +8,7 @@ if EARLIER:
             covariance=f"{RESULTS}/poses/global_covariance.json",
             earlier_scans=EARLIER_FILES["earlier_scans"],
             earlier_poses=EARLIER_FILES["earlier_poses"],
-            earlier_covariance=EARLIER_FILES["earlier_covariance"],
+            earlier_covariance=EARLIER_COVARIANCE,
         output:
             report=f"{RESULTS}/change/change.json",
             laz=f"{RESULTS}/change/change.laz",

@@ -412,9 +412,10 @@ if EARLIER:
     except ScanflowError as e:
         sys.exit(f"scanflow: {CONFIG_FILE}: {e.one_line()}")
     EARLIER_RESULTS = f"results/{EARLIER}"
+    EARLIER_COVARIANCE = f"{EARLIER_RESULTS}/poses/global_covariance.json"
+    # The epoch stage's inputs from the earlier campaign.
     EARLIER_FILES = {
         "earlier_poses": f"{EARLIER_RESULTS}/poses/global.json",
-        "earlier_covariance": f"{EARLIER_RESULTS}/poses/global_covariance.json",
         "earlier_scans": [
             f"{EARLIER_RESULTS}/import/{s}.ply" for s in EARLIER_SCAN_IDS
         ],
@@ -448,9 +449,7 @@ CHANGE_DEPOSIT = (
 
 
 def epoch_inputs(wildcards):
-    files = dict(EARLIER_FILES)
-    files.pop("earlier_covariance")
-    files |= {"scans": SCAN_FILES, "poses": pose_file("global")}
+    files = EARLIER_FILES | {"scans": SCAN_FILES, "poses": pose_file("global")}
     if EPOCH_PANORAMAS:
         files["panoramas"] = expand(f"{RESULTS}/panoramas/{{scan}}", scan=SCAN_IDS)
     return files

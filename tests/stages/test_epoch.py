@@ -133,3 +133,11 @@ def test_the_stage_fails_in_one_line_and_writes_nothing_when_the_campaigns_do_no
     assert len(errors) == 1 and "after shares no overlap with the earlier campaign 'before'" in errors[0], proc.stderr
     out = tmp_path / "out"
     assert not out.exists() or not any(out.iterdir())  # nothing half-written
+
+
+def test_two_runs_give_the_same_report(registered):
+    """Open3D's ICP differs run to run in its last bits; the stage snaps it (se3.snap): the same bytes."""
+    earlier, later = campaigns(np.random.default_rng(7))
+    again, _ = epoch.register(earlier, later, PARAMS, None)
+    first, _ = registered
+    assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in first.items() if k != "seconds"}
