@@ -420,8 +420,22 @@ if EARLIER:
             f"{EARLIER_RESULTS}/import/{s}.ply" for s in EARLIER_SCAN_IDS
         ],
     }
-    # FBR panoramas, for the coarse step: only where both campaigns have them.
+    # FBR panoramas, for the coarse step: both campaigns must have them.
     EPOCH_PANORAMAS = STAGES["epoch"]["coarse"] == "fbr"
+    if EPOCH_PANORAMAS and not HAS_FBR:
+        sys.exit(
+            f"scanflow: {CONFIG_FILE}: stages.epoch.coarse: fbr needs this campaign's panoramas, which it "
+            "makes only where FBR runs (stages.icp.initial: fbr); set coarse: identity where both campaigns "
+            "share a site frame"
+        )
+    if EPOCH_PANORAMAS and not os.path.isdir(
+        f"{EARLIER_RESULTS}/panoramas/{EARLIER_SCAN_IDS[0]}"
+    ):
+        sys.exit(
+            f"scanflow: {CONFIG_FILE}: stages.epoch.coarse: fbr needs the earlier campaign's panoramas, and "
+            f"{EARLIER_RESULTS}/panoramas/{EARLIER_SCAN_IDS[0]} is missing (its FBR did not run); set "
+            "coarse: identity where both campaigns share a site frame"
+        )
     if EPOCH_PANORAMAS:
         EARLIER_FILES["earlier_panoramas"] = [
             f"{EARLIER_RESULTS}/panoramas/{s}" for s in EARLIER_SCAN_IDS

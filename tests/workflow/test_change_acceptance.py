@@ -121,3 +121,17 @@ def test_an_earlier_campaign_without_global_poses_stops_the_run_in_one_line(tmp_
     assert lines == [f"scanflow: {cfg}: earlier: the earlier campaign 'garden-house' has no global poses "
                      "(results/garden-house/poses/global.json is missing): run it first (make run SITE=garden-house)"]  # fmt: skip
     assert not (tmp_path / "results").exists()
+
+
+def test_an_earlier_campaign_without_panoramas_for_the_coarse_step_is_named(tmp_path):
+    cfg = _later_naming(tmp_path, "villa-2026")
+    poses = tmp_path / "results" / "villa-2026" / "poses"
+    poses.mkdir(parents=True)
+    (poses / "global.json").write_text('{"scan000": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}')
+    proc = snakemake(tmp_path, cfg, "--dry-run")
+    assert proc.returncode != 0
+    lines = [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.startswith("scanflow:")]
+    assert lines == [f"scanflow: {cfg}: stages.epoch.coarse: fbr needs the earlier campaign's panoramas, and "
+                     "results/villa-2026/panoramas/scan000 is missing (its FBR did not run); set coarse: identity "
+                     "where both campaigns share a site frame"]  # fmt: skip
+    assert not (tmp_path / "results" / "demo-later").exists()
